@@ -1,0 +1,5 @@
+"""``python -m legmocap``."""
+
+from legmocap.cli.main import main
+
+main()

@@ -1,0 +1,1 @@
+"""Comparison with reference kinematics, plots and reports."""

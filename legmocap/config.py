@@ -1,0 +1,293 @@
+"""One frozen configuration per stage, with the thesis values as defaults.
+
+A TOML file holds one table per stage (``[capture]``, ``[model]``, ``[preprocess]``,
+``[track]``, ``[export]``); every key is optional and overrides the default::
+
+    [model]
+    voxel_size_m = 0.002
+
+Unknown tables or keys, wrong types and impossible values raise :class:`ConfigError` naming
+the key. ``dump_toml(Config())`` writes the defaults (``legmocap config dump``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from legmocap.errors import ConfigError
+
+__all__ = [
+    "CaptureConfig",
+    "ModelConfig",
+    "PreprocessConfig",
+    "TrackConfig",
+    "ExportConfig",
+    "Config",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "dump_toml",
+    "config_hash",
+]
+
+
+def _opt(default: Any, doc: str, **rules: Any) -> Any:
+    """A config field with its documentation and validation rules.
+
+    rules: ``ge``/``gt``/``le``/``lt`` numeric bounds, ``choices`` allowed values.
+    """
+    if isinstance(default, list | tuple):
+        return field(default_factory=lambda: tuple(default), metadata={"doc": doc, **rules})
+    return field(default=default, metadata={"doc": doc, **rules})
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """Acquisition: sensor range and decoder filters (libfreenect2 defaults)."""
+
+    fps: float = _opt(30.0, "frame rate asked of the source (Kinect v2: 30 or 15)", gt=0, le=30)
+    min_depth_m: float = _opt(0.5, "nearest valid depth", ge=0.0)
+    max_depth_m: float = _opt(4.5, "farthest valid depth", gt=0.0, le=18.75)
+    bilateral_filter: bool = _opt(True, "decoder bilateral filter (removes flying pixels)")
+    edge_aware_filter: bool = _opt(True, "decoder edge-aware filter (removes edge pixels)")
+    preview_interval_s: float = _opt(1.0, "how often the live preview image is refreshed", gt=0)
+    compression_level: int = _opt(4, "gzip level of depth frames in the session", ge=0, le=9)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Model build: segmentation thresholds of the thesis, voxel grid, landmark checks."""
+
+    voxel_size_m: float = _opt(0.002, "voxel grid edge of the model point clouds", gt=0, le=0.05)
+    hip_plane_margin_m: float = _opt(0.05, "points this close to the hip plane are dropped", ge=0)
+    knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
+    ankle_plane_margin_m: float = _opt(
+        0.03, "points this close to the ankle plane are dropped", ge=0
+    )
+    pelvis_top_above_asis_m: float = _opt(
+        0.06, "pelvis cut height above mid-ASIS when no navel landmark is given", ge=0
+    )
+    normal_radius_m: float = _opt(0.015, "neighbourhood radius for scan normals", gt=0)
+    max_landmark_distance_m: float = _opt(
+        0.02, "landmarks farther than this from the scan surface are an error", gt=0
+    )
+    asis_distance_min_m: float = _opt(0.15, "smallest plausible RASI-LASI distance", gt=0)
+    asis_distance_max_m: float = _opt(0.40, "largest plausible RASI-LASI distance", gt=0)
+    min_segment_points: int = _opt(150, "fewest points a segment may keep after cutting", ge=1)
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Frame processing: background subtraction, floor removal, outliers, voxel grid."""
+
+    background_margin_m: float = _opt(
+        0.01, "a pixel is foreground when nearer than the background minus this", ge=0
+    )
+    min_depth_m: float = _opt(0.5, "nearest depth kept", ge=0)
+    max_depth_m: float = _opt(4.5, "farthest depth kept", gt=0)
+    floor_margin_m: float = _opt(0.01, "points this close above the floor plane are removed", ge=0)
+    outlier_neighbours: int = _opt(150, "k of the statistical outlier removal (thesis: 150)", ge=1)
+    outlier_mean_distance_m: float = _opt(
+        0.01,
+        "outlier when the mean k-neighbour distance exceeds this (thesis: 1 cm)",
+        gt=0,
+    )
+    voxel_size_m: float = _opt(0.002, "voxel grid edge of the processed cloud", gt=0, le=0.05)
+    estimate_normals: bool = _opt(True, "estimate normals of the processed cloud")
+    normal_neighbours: int = _opt(12, "neighbours used for a normal", ge=3)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Pose estimation: articulated ICP, initialisation, recovery, filtering."""
+
+    solver: str = _opt(
+        "lm", "lm (articulated Levenberg-Marquardt) or complex (thesis)", choices=("lm", "complex")
+    )
+    max_iterations: int = _opt(30, "solver iterations per frame", ge=1)
+    convergence_step: float = _opt(1e-4, "stop when the update is smaller than this", gt=0)
+    max_correspondence_m: float = _opt(0.05, "farthest closest point that counts", gt=0)
+    robust_kernel: str = _opt(
+        "huber", "robust kernel of the residuals", choices=("none", "huber", "cauchy", "tukey")
+    )
+    robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
+    point_to_plane_weight: float = _opt(0.5, "share of point-to-plane in the residual", ge=0, le=1)
+    weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
+    free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
+    temporal_prior_weight: float = _opt(0.05, "pull toward the predicted pose", ge=0)
+    joint_limit_weight: float = _opt(10.0, "soft joint-limit penalty", ge=0)
+    min_inlier_ratio: float = _opt(0.5, "a frame below this inlier ratio has failed", ge=0, le=1)
+    max_rmse_m: float = _opt(0.015, "a frame above this RMS residual has failed", gt=0)
+    init_hypotheses: int = _opt(8, "first-frame hypotheses tried", ge=1)
+    filter_cutoff_hz: float = _opt(2.0, "Butterworth low-pass cut-off (thesis: 2 Hz)", gt=0)
+    filter_order: int = _opt(2, "Butterworth order (applied forward and backward)", ge=1, le=8)
+    complex_tolerance: float = _opt(0.005, "Complex method convergence (thesis: 0.005)", gt=0)
+    complex_penalty_weight: float = _opt(100.0, "constraint penalty weight (thesis: 100)", gt=0)
+    complex_reflection: float = _opt(1.3, "Complex method reflection coefficient", gt=1)
+    complex_max_evaluations: int = _opt(3000, "Complex method objective evaluations", ge=10)
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Exports: lab frame, OpenSim and AnyBody."""
+
+    body_mass_kg: float = _opt(
+        75.0, "body mass when neither the CLI nor the session gives it", gt=0, le=500
+    )
+    lab_frame_frames: int = _opt(10, "first tracked frames that define the lab frame", ge=1)
+    trc_decimals: int = _opt(5, "decimals of TRC coordinates (mm)", ge=1, le=10)
+
+
+STAGES: dict[str, type] = {
+    "capture": CaptureConfig,
+    "model": ModelConfig,
+    "preprocess": PreprocessConfig,
+    "track": TrackConfig,
+    "export": ExportConfig,
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    """All stage configurations."""
+
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+
+
+def _check_value(stage: str, f: dataclasses.Field, hint: Any, value: Any) -> Any:
+    key = f"[{stage}] {f.name}"
+    origin = get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+    elif hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+    elif hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+    elif hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+    elif origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        (item,) = {a for a in get_args(hint) if a is not Ellipsis}
+        value = tuple(float(v) if item is float else v for v in value)
+    rules = f.metadata
+    if "choices" in rules and value not in rules["choices"]:
+        raise ConfigError(
+            f"{key} must be one of {', '.join(map(str, rules['choices']))}, got {value!r}"
+        )
+    for rule, ok, word in (
+        ("ge", lambda v, b: v >= b, ">="),
+        ("gt", lambda v, b: v > b, ">"),
+        ("le", lambda v, b: v <= b, "<="),
+        ("lt", lambda v, b: v < b, "<"),
+    ):
+        if rule in rules and not ok(value, rules[rule]):
+            raise ConfigError(f"{key} must be {word} {rules[rule]}, got {value!r}")
+    return value
+
+
+def _stage_from_dict(stage: str, table: Any) -> Any:
+    cls = STAGES[stage]
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{stage}] must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = get_type_hints(cls)
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(f"[{stage}] unknown key {unknown[0]!r} (known: {', '.join(fields)})")
+    values = {k: _check_value(stage, fields[k], hints[k], v) for k, v in table.items()}
+    obj = cls(**values)
+    _check_consistency(stage, obj)
+    return obj
+
+
+def _check_consistency(stage: str, obj: Any) -> None:
+    if stage in ("capture", "preprocess") and obj.min_depth_m >= obj.max_depth_m:
+        raise ConfigError(
+            f"[{stage}] min_depth_m must be < max_depth_m, "
+            f"got {obj.min_depth_m} >= {obj.max_depth_m}"
+        )
+    if stage == "model" and obj.asis_distance_min_m >= obj.asis_distance_max_m:
+        raise ConfigError("[model] asis_distance_min_m must be < asis_distance_max_m")
+
+
+def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
+    """Config from nested tables; keys absent from ``data`` keep the values of ``base``."""
+    base = base or Config()
+    unknown = sorted(set(data) - set(STAGES))
+    if unknown:
+        raise ConfigError(f"unknown config table [{unknown[0]}] (known: {', '.join(STAGES)})")
+    stages = {}
+    for stage in STAGES:
+        merged = {**dataclasses.asdict(getattr(base, stage)), **data.get(stage, {})}
+        stages[stage] = _stage_from_dict(stage, merged)
+    return Config(**stages)
+
+
+def load_config(path: str | Path | None, base: Config | None = None) -> Config:
+    """Read a TOML config file (None gives the defaults)."""
+    if path is None:
+        return base or Config()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        return config_from_dict(data, base)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def config_to_dict(config: Config) -> dict[str, dict[str, Any]]:
+    """Nested plain-Python tables (tuples as lists), as written to TOML and provenance."""
+    out = {}
+    for stage in STAGES:
+        table = dataclasses.asdict(getattr(config, stage))
+        out[stage] = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items()}
+    return out
+
+
+def dump_toml(config: Config | None = None) -> str:
+    """The configuration as a commented TOML document."""
+    import tomli_w
+
+    config = config or Config()
+    lines = ["# legmocap configuration: every key is optional; these are the defaults.", ""]
+    for stage, cls in STAGES.items():
+        lines.append(f"[{stage}]")
+        obj = getattr(config, stage)
+        for f in dataclasses.fields(cls):
+            value = getattr(obj, f.name)
+            text = tomli_w.dumps({f.name: list(value) if isinstance(value, tuple) else value})
+            lines.append(f"# {f.metadata.get('doc', '')}")
+            lines.append(text.strip())
+        lines.append("")
+    return "\n".join(lines)
+
+
+def config_hash(config: Config, stages: tuple[str, ...] = tuple(STAGES)) -> str:
+    """A short stable hash of the given stages' configuration (for provenance)."""
+    data = {k: v for k, v in config_to_dict(config).items() if k in stages}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]

@@ -1,0 +1,1 @@
+"""Every file that goes in or out of legmocap, one module per format, and nothing else."""

@@ -1,0 +1,1 @@
+"""Rotations, rigid transforms, voxel grids and nearest neighbours (pure NumPy/SciPy)."""

@@ -1,0 +1,1 @@
+"""Segment frames from landmarks, joint angles (ISB / Grood & Suntay) and filtering."""

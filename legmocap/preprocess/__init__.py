@@ -1,0 +1,1 @@
+"""Frame processing: depth to points, background subtraction, floor and outlier removal."""

@@ -1,0 +1,1 @@
+"""Synthetic subject and Kinect v2 depth renderer with ground truth."""

@@ -1,0 +1,1 @@
+"""Articulated ICP solvers, first-frame initialisation, failure detection and recovery."""

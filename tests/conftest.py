@@ -1,0 +1,24 @@
+"""Shared fixtures: the optional ../shared folder, fixed seeds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def shared() -> Path:
+    """``../shared`` beside the checkout; tests that need it skip when it is absent."""
+    if not (SHARED / "README.md").exists():
+        pytest.skip("../shared is not present")
+    return SHARED
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
