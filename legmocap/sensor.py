@@ -28,12 +28,14 @@ class SensorInfo:
 @dataclass(frozen=True)
 class DepthFrame:
     """One depth frame: depth (height, width) uint16 in depth units (0 = no reading),
-    time in seconds since the recording started, sequence number, optional IR amplitude."""
+    time in seconds since the recording started, sequence number, optional IR amplitude
+    (height, width) float32 and optional undecoded sensor bytes (Kinect v2 ``--raw``)."""
 
     depth: np.ndarray
     timestamp_s: float
     sequence: int
     ir: np.ndarray | None = None
+    raw: bytes | None = None
 
 
 @runtime_checkable
