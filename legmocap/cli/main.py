@@ -19,6 +19,7 @@ from legmocap.errors import LegmocapError
 #: command name -> "module:attribute" of its click command
 COMMANDS: dict[str, str] = {
     "config": "legmocap.cli.config_cmd:config",
+    "batch": "legmocap.cli.batch_cmd:batch",
 }
 
 

@@ -1,0 +1,103 @@
+"""``legmocap batch``: run a study over Dask; ``legmocap batch init DIR`` writes a manifest."""
+
+from __future__ import annotations
+
+import click
+
+
+class _DefaultRun(click.Group):
+    """``legmocap batch study.toml ...`` means ``legmocap batch run study.toml ...``."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("-h", "--help"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+@click.group(cls=_DefaultRun)
+def batch() -> None:
+    """Run a study (study.toml) of many subjects and trials on a Dask cluster.
+
+    \b
+    legmocap batch study.toml -o OUTDIR [--workers N | --scheduler ADDR | --cluster slurm]
+    legmocap batch init DIR
+    """
+
+
+@batch.command("init")
+@click.argument("folder", type=click.Path(file_okay=False))
+@click.option("--force", is_flag=True, help="Overwrite an existing study.toml.")
+def init(folder: str, force: bool) -> None:
+    """Write FOLDER/study.toml for the session files found in FOLDER."""
+    from legmocap.pipeline.batch_init import write_manifest
+
+    path = write_manifest(folder, overwrite=force)
+    click.echo(f"wrote {path}: check the scans, landmarks and body masses before running")
+
+
+@batch.command("run")
+@click.argument("manifest", type=click.Path(dir_okay=False))
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Output folder (created; rerunning skips what is up to date).",
+)
+@click.option("--workers", type=click.IntRange(1), help="Local worker processes (default: cores).")
+@click.option("--scheduler", help="Address of a running Dask scheduler to join.")
+@click.option(
+    "--cluster",
+    type=click.Choice(["slurm", "pbs", "sge"]),
+    help="Start workers through dask-jobqueue with the manifest's [cluster] resources.",
+)
+@click.option("--serial", is_flag=True, help="Run in this process, without Dask.")
+@click.pass_context
+def run(
+    ctx: click.Context,
+    manifest: str,
+    out_dir: str,
+    workers: int | None,
+    scheduler: str | None,
+    cluster: str | None,
+    serial: bool,
+) -> None:
+    """Build each subject's model once, then track, export and compare every trial."""
+    import os
+    from pathlib import Path
+
+    from legmocap.pipeline.batch import make_client, run_study, summary_table
+    from legmocap.pipeline.manifest import read_manifest
+
+    study = read_manifest(manifest)
+    n = len(study.trials)
+    click.echo(f"study {study.name}: {len(study.subjects)} subjects, {n} trials")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    client = (
+        None
+        if serial
+        else make_client(
+            workers=workers, scheduler=scheduler, cluster=cluster, resources=study.cluster
+        )
+    )
+    try:
+        with click.progressbar(
+            length=n,
+            label="trials",
+            show_pos=True,
+            file=None if not ctx.obj.get("quiet") else open(os.devnull, "w"),
+        ) as bar:
+            outcomes = run_study(study, out_dir, client=client, progress=lambda _o: bar.update(1))
+    finally:
+        if client is not None:
+            cluster_obj = client.cluster
+            client.close()
+            if cluster_obj is not None:
+                cluster_obj.close()
+    click.echo(summary_table(outcomes))
+    failed = sum(o.status == "failed" for o in outcomes)
+    click.echo(f"summary: {Path(out_dir) / 'summary.csv'} ({n - failed} of {n} trials ok)")
+    if failed:
+        ctx.exit(1)
