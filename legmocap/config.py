@@ -80,6 +80,31 @@ class ModelConfig:
     asis_distance_min_m: float = _opt(0.15, "smallest plausible RASI-LASI distance", gt=0)
     asis_distance_max_m: float = _opt(0.40, "largest plausible RASI-LASI distance", gt=0)
     min_segment_points: int = _opt(150, "fewest points a segment may keep after cutting", ge=1)
+    hip_plane_tilt_deg: float = _opt(
+        30.0,
+        "without RPER: rise of the RPER->RHJC direction above the pelvis mediolateral axis",
+        ge=0,
+        lt=90,
+    )
+    min_landmark_separation_m: float = _opt(
+        0.005, "two landmarks closer than this are reported as duplicates", ge=0
+    )
+    merge_max_landmark_rms_m: float = _opt(
+        0.02, "partial scans whose shared landmarks fit worse than this are an error", gt=0
+    )
+    merge_icp_max_distance_m: float = _opt(
+        0.01, "ICP correspondence distance when merging partial scans", gt=0
+    )
+    merge_icp_iterations: int = _opt(30, "ICP iterations when merging partial scans", ge=0)
+    scan_voxel_size_m: float = _opt(0.004, "TSDF voxel edge of scan fusion", gt=0, le=0.05)
+    scan_truncation_m: float = _opt(0.016, "TSDF truncation distance of scan fusion", gt=0)
+    scan_max_depth_m: float = _opt(3.0, "depth beyond this is ignored by scan fusion", gt=0)
+    scan_floor_margin_m: float = _opt(
+        0.01, "fused points this close above the floor plane are cut", ge=0
+    )
+    scan_subject_radius_m: float = _opt(
+        0.6, "fused points farther than this from the subject's vertical axis are cut", gt=0
+    )
 
 
 @dataclass(frozen=True)
@@ -101,6 +126,33 @@ class PreprocessConfig:
     voxel_size_m: float = _opt(0.002, "voxel grid edge of the processed cloud", gt=0, le=0.05)
     estimate_normals: bool = _opt(True, "estimate normals of the processed cloud")
     normal_neighbours: int = _opt(12, "neighbours used for a normal", ge=3)
+    background_fill_radius_px: int = _opt(
+        2,
+        "a pixel with no background reading takes the nearest background of this "
+        "neighbourhood (none there: treated as far)",
+        ge=0,
+    )
+    floor_ransac_threshold_m: float = _opt(
+        0.01, "RANSAC inlier distance of the floor plane fit", gt=0
+    )
+    floor_ransac_iterations: int = _opt(300, "RANSAC iterations of the floor plane fit", ge=1)
+    floor_max_tilt_deg: float = _opt(
+        45.0, "largest angle between the floor normal and the camera's up (-y)", gt=0, le=90
+    )
+    floor_min_points: int = _opt(500, "fewest background points on the floor plane", ge=3)
+    outlier_removal: bool = _opt(True, "apply the statistical outlier removal")
+    outlier_mean_distance_px: float = _opt(
+        8.0,
+        "the outlier threshold grows to this many pixel pitches (depth / fx) where that "
+        "exceeds outlier_mean_distance_m (0 = the thesis's fixed threshold only)",
+        ge=0,
+    )
+    normal_radius_px: int = _opt(
+        2, "image-window half-width of the per-pixel normal fit", ge=1, le=10
+    )
+    normal_max_jump_m: float = _opt(
+        0.03, "neighbours farther than this from the pixel are left out of its normal", gt=0
+    )
 
 
 @dataclass(frozen=True)
@@ -131,6 +183,20 @@ class TrackConfig:
     complex_penalty_weight: float = _opt(100.0, "constraint penalty weight (thesis: 100)", gt=0)
     complex_reflection: float = _opt(1.3, "Complex method reflection coefficient", gt=1)
     complex_max_evaluations: int = _opt(3000, "Complex method objective evaluations", ge=10)
+    max_data_points: int = _opt(1500, "data points per frame used by the solver (subsample)", ge=50)
+    closest_points: str = _opt(
+        "grid", "per-segment closest points: grid (DART-style field) or kdtree",
+        choices=("grid", "kdtree"),
+    )
+    grid_cell_m: float = _opt(0.004, "cell of the per-segment closest-point field", gt=0)
+    model_samples: int = _opt(250, "model points per segment in the visibility terms", ge=10)
+    free_space_margin_m: float = _opt(
+        0.015, "model points this far in front of the observed depth violate free space", ge=0
+    )
+    lm_damping: float = _opt(1e-3, "Levenberg-Marquardt damping of diag(J^T W J)", ge=0)
+    reinit_after_failures: int = _opt(
+        5, "consecutive failed frames before a global re-initialisation", ge=1
+    )
 
 
 @dataclass(frozen=True)
@@ -142,6 +208,12 @@ class ExportConfig:
     )
     lab_frame_frames: int = _opt(10, "first tracked frames that define the lab frame", ge=1)
     trc_decimals: int = _opt(5, "decimals of TRC coordinates (mm)", ge=1, le=10)
+    trc_untracked: str = _opt(
+        "omit",
+        "untracked frames in the TRC: 'omit' the rows (OpenSim IK fails on all-empty rows) "
+        "or keep them with 'empty' cells",
+        choices=("omit", "empty"),
+    )
 
 
 STAGES: dict[str, type] = {

@@ -19,7 +19,13 @@ from legmocap.errors import LegmocapError
 #: command name -> "module:attribute" of its click command
 COMMANDS: dict[str, str] = {
     "config": "legmocap.cli.config_cmd:config",
+    "export": "legmocap.cli.export_cmd:export",
+    "import": "legmocap.cli.import_cmd:import_",
+    "info": "legmocap.cli.info_cmd:info",
+    "compare": "legmocap.cli.compare_cmd:compare",
+    "report": "legmocap.cli.report_cmd:report",
     "batch": "legmocap.cli.batch_cmd:batch",
+    "model": "legmocap.cli.model_cmd:model",
 }
 
 

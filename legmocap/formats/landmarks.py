@@ -156,9 +156,7 @@ def write_pp(path: str | Path, landmarks: Mapping[str, np.ndarray], scan_name: s
         " </DocumentData>",
     ]
     for name, (x, y, z) in _checked(path, landmarks):
-        lines.append(
-            f' <point x="{x!r}" y="{y!r}" z="{z!r}" active="1" name={quoteattr(name)}/>'
-        )
+        lines.append(f' <point x="{x!r}" y="{y!r}" z="{z!r}" active="1" name={quoteattr(name)}/>')
     lines.append("</PickedPoints>")
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

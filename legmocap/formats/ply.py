@@ -115,9 +115,7 @@ def read_ply_header(path: str | Path) -> PlyHeader:
             raise FormatError(bad)
     if fmt is None:
         raise FormatError(f"{path}: PLY header has no format line")
-    return PlyHeader(
-        fmt, tuple((n, c, tuple(p)) for n, c, p in elements), header_bytes=match.end()
-    )
+    return PlyHeader(fmt, tuple((n, c, tuple(p)) for n, c, p in elements), header_bytes=match.end())
 
 
 def read_scan(path: str | Path) -> Scan:
@@ -143,6 +141,8 @@ def read_scan(path: str | Path) -> Scan:
         raise FormatError(f"{path}: PLY vertices have no x, y, z properties")
     has_normals = {"nx", "ny", "nz"} <= set(names)
     n_faces = header.count("face")
+    if header.format != "ascii":
+        _check_binary_size(path, header)
 
     points, normals, triangles = _read_open3d(path, n_faces > 0, has_normals)
     if points is None or len(points) != n_vertices:
@@ -168,6 +168,22 @@ def read_scan(path: str | Path) -> Scan:
         elif triangles.min() < 0 or triangles.max() >= len(points):
             raise FormatError(f"{path}: PLY faces index vertices that do not exist")
     return Scan(points_m=points, normals=normals, triangles=triangles, source=path)
+
+
+def _check_binary_size(path: Path, header: PlyHeader) -> None:
+    """A binary file must hold at least what its header declares (lists: >= count byte)."""
+    need = header.header_bytes
+    for _, count, props in header.elements:
+        per_item = sum(
+            np.dtype(t[1]).itemsize if isinstance(t, tuple) else np.dtype(t).itemsize
+            for _, t in props
+        )
+        need += count * per_item
+    size = path.stat().st_size
+    if size < need:
+        raise FormatError(
+            f"{path}: PLY file is truncated ({size} bytes, header declares at least {need})"
+        )
 
 
 def _read_open3d(

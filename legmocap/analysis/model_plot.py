@@ -1,0 +1,138 @@
+"""A picture of an articulated model: the segmented scan from the front and the side.
+
+Views are in the model's pelvis frame at the scan pose (X anterior, Y superior, Z right):
+the front view looks at the subject's front (their right on the picture's left), the side
+view looks at their right side (anterior to the right). Points are coloured by segment and
+drawn far to near; joint centres (black), landmarks, hinge axes (dashed) and each segment's
+frame (X red, Y green, Z blue) are overlaid. Headless (matplotlib's Agg canvas, no pyplot).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from legmocap.formats.atomic import atomic_path
+from legmocap.geometry.rotations import invert_transform, transform_points
+from legmocap.models.articulated import ArticulatedModel
+
+__all__ = ["SEGMENT_COLOURS", "model_figure", "plot_model"]
+
+#: segment -> colour
+SEGMENT_COLOURS: dict[str, str] = {
+    "pelvis": "#4c72b0",
+    "thigh": "#dd8452",
+    "shank": "#55a868",
+    "foot": "#c44e52",
+}
+_AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
+_JOINT_CENTRES = ("RHJC", "RKJC", "RAJC")
+
+
+def _views() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """view -> (horizontal, vertical, toward-viewer) unit vectors in the pelvis frame."""
+    x, y, z = np.eye(3)
+    return {"front": (-z, y, x), "side (right)": (x, y, z)}
+
+
+def model_figure(model: ArticulatedModel, max_points_per_segment: int = 6000, seed: int = 0):
+    """A matplotlib Figure (front and side views) of the model; see module docstring."""
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    rng = np.random.default_rng(seed)
+    T_pelvis_scan = invert_transform(model.segments[0].T_scan_segment)
+    clouds, labels, markers, frames = [], [], {}, []
+    for k, seg in enumerate(model.segments):
+        T = T_pelvis_scan @ seg.T_scan_segment
+        pts = seg.points_m
+        if len(pts) > max_points_per_segment:
+            pts = pts[rng.choice(len(pts), max_points_per_segment, replace=False)]
+        clouds.append(transform_points(T, pts))
+        labels.append(np.full(len(pts), k))
+        for name, x in seg.landmarks_m.items():
+            markers[name] = transform_points(T, x[None])[0]
+        frames.append((seg.name, T))
+    points = np.concatenate(clouds)
+    label = np.concatenate(labels)
+    colours = np.array([SEGMENT_COLOURS.get(s.name, "grey") for s in model.segments])
+
+    T_thigh = frames[1][1]
+    T_shank = frames[2][1]
+    hinges = [
+        (markers.get("RKJC"), T_thigh[:3, :3] @ model.knee_axis_thigh),
+        (markers.get("RAJC"), T_shank[:3, :3] @ model.ankle_axis_shank),
+    ]
+
+    fig = Figure(figsize=(10, 8), dpi=110, layout="constrained")
+    axes = fig.subplots(1, 2)
+    span = np.ptp(points, axis=0).max() if len(points) else 1.0
+    frame_len = 0.08 * span / 1.0
+    for ax, (title, (h, v, toward)) in zip(axes, _views().items(), strict=True):
+        order = np.argsort(points @ toward)  # far first, near last
+        ax.scatter(
+            points[order] @ h,
+            points[order] @ v,
+            s=1.5,
+            c=colours[label[order]],
+            linewidths=0,
+            rasterized=True,
+        )
+        for centre, axis in hinges:
+            if centre is None:
+                continue
+            ends = np.stack([centre - 0.09 * axis, centre + 0.09 * axis])
+            ax.plot(ends @ h, ends @ v, "k--", lw=1.2)
+        for _, T in frames:
+            o = T[:3, 3]
+            for j in range(3):
+                e = o + frame_len * T[:3, j]
+                ax.plot([o @ h, e @ h], [o @ v, e @ v], color=_AXIS_COLOURS[j], lw=2)
+        for name, x in markers.items():
+            is_jc = name in _JOINT_CENTRES
+            ax.plot(
+                x @ h,
+                x @ v,
+                "o",
+                ms=6 if is_jc else 3.5,
+                mfc="black" if is_jc else "yellow",
+                mec="black",
+                mew=0.8,
+            )
+            ax.annotate(
+                name,
+                (x @ h, x @ v),
+                xytext=(4, 2),
+                textcoords="offset points",
+                fontsize=7 if is_jc else 6,
+                fontweight="bold" if is_jc else "normal",
+            )
+        ax.set_title(title)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("m")
+        ax.grid(True, lw=0.3, alpha=0.5)
+    handles = [
+        Line2D([], [], ls="", marker="o", color=SEGMENT_COLOURS.get(s.name, "grey"), label=s.name)
+        for s in model.segments
+    ]
+    handles += [
+        Line2D([], [], color=c, lw=2, label=f"frame {a}")
+        for a, c in zip("XYZ", _AXIS_COLOURS, strict=True)
+    ]
+    handles += [Line2D([], [], color="k", ls="--", label="hinge axis")]
+    handles += [Line2D([], [], ls="", marker="o", mfc="black", mec="black", label="joint centre")]
+    axes[1].legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
+    counts = ", ".join(f"{s.name} {len(s.points_m)}" for s in model.segments)
+    subject = f"subject {model.subject_id}: " if model.subject_id else ""
+    fig.suptitle(f"{subject}segmented model ({counts} points)", fontsize=10)
+    return fig
+
+
+def plot_model(model: ArticulatedModel, out_path: str | Path, dpi: int = 110) -> Path:
+    """Write the model picture (PNG) atomically; returns ``out_path``."""
+    out_path = Path(out_path)
+    fig = model_figure(model)
+    with atomic_path(out_path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return out_path

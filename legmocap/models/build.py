@@ -1,0 +1,251 @@
+"""Build the subject-specific articulated leg from a scan and its landmarks (no I/O).
+
+Steps (the thesis's model build, ``docs/model-format.md``):
+
+1. check the landmarks (:mod:`legmocap.models.checks`);
+2. joint centres: RHJC by Harrington et al. (2007), RKJC and RAJC as epicondyle and
+   malleolus midpoints;
+3. segment frames of ``docs/conventions.md`` with the thesis's origins
+   (:mod:`legmocap.models.frames`);
+4. segmentation by transition planes, margins dropped, pelvis cut at the navel
+   (:mod:`legmocap.models.segmentation`);
+5. a voxel grid per segment averaging points and normals; normals oriented outward;
+6. the kinematic chain: joint centres in both neighbouring frames, hinge axes, reference
+   rotations and the scan pose's coordinates ``q_scan``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+
+import numpy as np
+
+from legmocap.config import ModelConfig
+from legmocap.errors import ModelBuildError
+from legmocap.geometry.rotations import (
+    euler_zxy,
+    invert_transform,
+    matrix_to_rotvec,
+    transform_points,
+    unit,
+)
+from legmocap.kinematics.angles import angles_from_frames
+from legmocap.kinematics.landmarks import (
+    JOINT_CENTRE_SEGMENT,
+    JOINT_CENTRES,
+    LANDMARK_SEGMENT,
+    LANDMARKS,
+    OPTIONAL_LANDMARKS,
+)
+from legmocap.models.articulated import (
+    SEGMENTS,
+    ArticulatedModel,
+    CutPlane,
+    Segment,
+)
+from legmocap.models.checks import check_landmarks, check_segment_points
+from legmocap.models.frames import scan_joint_centres, scan_segment_poses
+from legmocap.models.segmentation import (
+    TransitionPlane,
+    label_points,
+    orient_normals_outward,
+    segment_axis,
+    transition_planes,
+    voxel_average,
+)
+
+__all__ = ["build_model", "estimate_normals", "scan_labels"]
+
+log = logging.getLogger(__name__)
+
+#: the transition planes bounding each segment
+_SEGMENT_PLANES: dict[str, tuple[str, ...]] = {
+    "pelvis": ("hip", "hip_left", "navel"),
+    "thigh": ("hip", "knee"),
+    "shank": ("knee", "ankle"),
+    "foot": ("ankle",),
+}
+
+
+def estimate_normals(points_m: np.ndarray, radius_m: float, max_neighbours: int = 16) -> np.ndarray:
+    """Unit normals (n, 3) by local PCA (Open3D hybrid radius / k search); sign arbitrary."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_m, float)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius_m, max_neighbours))
+    return np.asarray(cloud.normals).copy()
+
+
+def _cut_plane(plane: TransitionPlane, segment: str, T_scan_segment: np.ndarray) -> CutPlane:
+    """The plane in the segment's frame, normal pointing away from the segment."""
+    r, t = T_scan_segment[:3, :3], T_scan_segment[:3, 3]
+    n_local = r.T @ plane.normal
+    p_local = r.T @ (plane.point - t)
+    if plane.beyond == segment:  # the segment lies on the positive side: flip
+        n_local, neighbour = -n_local, plane.before
+    else:
+        neighbour = plane.beyond
+    return CutPlane(normal=n_local, offset_m=float(n_local @ p_local), neighbour=neighbour)
+
+
+def scan_labels(
+    points_m: np.ndarray,
+    landmarks: Mapping[str, np.ndarray],
+    config: ModelConfig,
+    navel_height: float | None = None,
+) -> np.ndarray:
+    """Segment label (index into ``SEGMENTS``, -1 dropped) of every scan point, (n,) int.
+
+    The segmentation of :func:`build_model` before the voxel grid (no checks).
+    """
+    lm = {k: np.asarray(v, float) for k, v in landmarks.items()}
+    centres = scan_joint_centres(lm)
+    return label_points(points_m, transition_planes(lm, centres, config, navel_height))
+
+
+def build_model(
+    points_m: np.ndarray,
+    normals: np.ndarray | None,
+    landmarks: Mapping[str, np.ndarray],
+    config: ModelConfig,
+    navel_height: float | None = None,
+    *,
+    subject_id: str = "",
+) -> ArticulatedModel:
+    """The articulated leg model of a scan.
+
+    Parameters
+    ----------
+    points_m : (n, 3) scan points in any frame, metres.
+    normals : (n, 3) outward unit normals of the points, or None (estimated within
+        ``config.normal_radius_m`` and oriented away from each segment's inner axis).
+    landmarks : name -> (3,) the landmarks of ``docs/conventions.md`` in the scan frame
+        (RPER and NAVEL optional).
+    config : the model-build thresholds.
+    navel_height : height (m) of the pelvis cut above mid-ASIS along the pelvis Y axis, when
+        there is no NAVEL landmark (default ``config.pelvis_top_above_asis_m``).
+    subject_id : stored in the model.
+
+    Returns
+    -------
+    ArticulatedModel
+        Its ``q_scan`` reproduces every ``T_scan_segment`` through ``forward_kinematics``.
+
+    Raises
+    ------
+    ModelBuildError
+        A landmark is missing, duplicated, far from the surface or anatomically impossible,
+        or a segment keeps fewer than ``config.min_segment_points`` points.
+
+    References
+    ----------
+    Harrington, M.E., et al. (2007) J Biomech 40:595-602 (hip joint centre).
+    """
+    points_m = np.asarray(points_m, float)
+    if points_m.ndim != 2 or points_m.shape[1] != 3:
+        raise ModelBuildError(f"scan points must be (n, 3), got shape {points_m.shape}")
+    finite = np.all(np.isfinite(points_m), axis=1)
+    if normals is not None:
+        normals = np.asarray(normals, float)
+        if normals.shape != points_m.shape:
+            raise ModelBuildError(
+                f"scan normals have shape {normals.shape}, points {points_m.shape}"
+            )
+        finite &= np.all(np.isfinite(normals), axis=1) & (np.linalg.norm(normals, axis=1) > 0)
+    points_m = points_m[finite]
+    normals = None if normals is None else unit(normals[finite])
+    if len(points_m) < config.min_segment_points * len(SEGMENTS):
+        raise ModelBuildError(f"the scan has only {len(points_m)} points")
+
+    lm = check_landmarks(landmarks, points_m, config)
+    centres = scan_joint_centres(lm)
+    poses = scan_segment_poses(lm, centres)
+    planes = transition_planes(lm, centres, config, navel_height)
+    labels = label_points(points_m, planes)
+    counts = {name: int(np.sum(labels == k)) for k, name in enumerate(SEGMENTS)}
+    log.debug("segment point counts before the voxel grid: %s", counts)
+    check_segment_points(counts, config)
+
+    given_normals = normals is not None
+    if normals is None:
+        normals = estimate_normals(points_m, config.normal_radius_m)
+
+    carried: dict[str, list[str]] = {name: [] for name in SEGMENTS}
+    for name in LANDMARKS + OPTIONAL_LANDMARKS:
+        if name in lm:
+            carried[LANDMARK_SEGMENT[name]].append(name)
+    for name in JOINT_CENTRES:
+        carried[JOINT_CENTRE_SEGMENT[name]].append(name)
+    positions = {**lm, **centres}
+
+    segments = []
+    voxel_counts = {}
+    for k, name in enumerate(SEGMENTS):
+        mask = labels == k
+        pts, nrm = voxel_average(points_m[mask], normals[mask], config.voxel_size_m)
+        assert nrm is not None
+        nrm = orient_normals_outward(
+            pts, nrm, segment_axis(name, lm, centres), per_point=not given_normals
+        )
+        voxel_counts[name] = len(pts)
+        T = poses[name]
+        T_inv = invert_transform(T)
+        segments.append(
+            Segment(
+                name=name,
+                points_m=transform_points(T_inv, pts),
+                normals=nrm @ T[:3, :3],
+                landmarks_m={
+                    n: transform_points(T_inv, positions[n][None])[0] for n in carried[name]
+                },
+                T_scan_segment=T,
+                cut_planes=tuple(_cut_plane(planes[p], name, T) for p in _SEGMENT_PLANES[name]),
+            )
+        )
+    check_segment_points(voxel_counts, config)
+
+    chain = _kinematic_chain(lm, centres, poses)
+    provenance = {
+        "builder": "legmocap.models.build",
+        "hip_plane": "RPER" if "RPER" in lm else "default",
+        "navel_cut": "NAVEL"
+        if "NAVEL" in lm
+        else ("navel_height" if navel_height is not None else "default"),
+        "scan_points": int(len(points_m)),
+        "segment_points_before_voxel_grid": counts,
+    }
+    return ArticulatedModel(
+        segments=tuple(segments), subject_id=subject_id, provenance=provenance, **chain
+    )
+
+
+def _kinematic_chain(
+    lm: dict[str, np.ndarray], centres: dict[str, np.ndarray], poses: dict[str, np.ndarray]
+) -> dict:
+    """Joint centres in both frames, hinge axes, reference rotations and q_scan."""
+    T_p, T_t, T_s, T_f = (poses[n] for n in SEGMENTS)
+
+    def local(T: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return T[:3, :3].T @ (x - T[:3, 3])
+
+    frames = {n: poses[n][:3, :3] for n in SEGMENTS}
+    angles = angles_from_frames(frames)
+    R_pt = T_p[:3, :3].T @ T_t[:3, :3]
+    hip = np.array(euler_zxy(R_pt), float)
+    q_scan = np.concatenate([T_p[:3, 3], matrix_to_rotvec(T_p[:3, :3]), hip, angles[3:5]])
+    return {
+        "hip_in_pelvis_m": local(T_p, centres["RHJC"]),
+        "hip_in_thigh_m": local(T_t, centres["RHJC"]),
+        "knee_in_thigh_m": local(T_t, centres["RKJC"]),
+        "knee_in_shank_m": local(T_s, centres["RKJC"]),
+        "knee_axis_thigh": T_t[:3, :3].T @ unit(lm["RKNE"] - lm["RKNM"]),
+        "ankle_in_shank_m": local(T_s, centres["RAJC"]),
+        "ankle_in_foot_m": local(T_f, centres["RAJC"]),
+        "ankle_axis_shank": T_s[:3, :3].T @ unit(lm["RANK"] - lm["RANM"]),
+        "R0_thigh_shank": T_t[:3, :3].T @ T_s[:3, :3],
+        "R0_shank_foot": T_s[:3, :3].T @ T_f[:3, :3],
+        "knee_ref_rad": float(angles[3]),
+        "ankle_ref_rad": float(angles[4]),
+        "q_scan": q_scan,
+    }

@@ -1,0 +1,182 @@
+"""Build a model file from one or several scans and their landmark files.
+
+``build_model_file`` reads the scans (PLY) and landmarks (.pp / CSV), checks each landmark
+file against its scan, merges partial scans (``legmocap.preprocess.scan_merge``), builds the
+articulated model (``legmocap.models.build``) and writes it with its provenance
+(``legmocap.formats.model_file``). Errors name the file they concern; nothing is written
+unless the whole build succeeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from legmocap.config import Config, ModelConfig
+from legmocap.errors import FormatError, ModelBuildError
+from legmocap.formats.landmarks import read_landmarks
+from legmocap.formats.model_file import write_model
+from legmocap.formats.ply import Scan, read_scan
+from legmocap.kinematics.landmarks import LANDMARKS
+from legmocap.models.articulated import ArticulatedModel
+from legmocap.models.build import build_model
+from legmocap.models.checks import (
+    check_landmark_names,
+    check_landmarks,
+    check_landmarks_on_surface,
+)
+from legmocap.preprocess.scan_merge import PartialScan, merge_scans
+
+__all__ = ["build_model_file", "build_model_from_files", "sha256_file"]
+
+log = logging.getLogger(__name__)
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _scan_normals(scan: Scan) -> np.ndarray | None:
+    """The scan's normals; a mesh without normals gets area-weighted vertex normals."""
+    if scan.normals is not None or not scan.is_mesh:
+        return scan.normals
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(scan.points_m), o3d.utility.Vector3iVector(scan.triangles)
+    )
+    mesh.compute_vertex_normals()
+    normals = np.asarray(mesh.vertex_normals).copy()
+    return normals if np.all(np.isfinite(normals)) else None
+
+
+def _model_config(config: Config | ModelConfig | None) -> ModelConfig:
+    if config is None:
+        return ModelConfig()
+    return config.model if isinstance(config, Config) else config
+
+
+def build_model_from_files(
+    scan_paths: Sequence[str | Path],
+    landmark_paths: Sequence[str | Path],
+    config: Config | ModelConfig | None = None,
+    *,
+    subject_id: str = "",
+    navel_height: float | None = None,
+) -> ArticulatedModel:
+    """The articulated model of the scans (not written); see :func:`build_model_file`."""
+    cfg = _model_config(config)
+    scan_paths = [Path(p) for p in scan_paths]
+    landmark_paths = [Path(p) for p in landmark_paths]
+    if not scan_paths:
+        raise ModelBuildError("no scan given")
+    if len(landmark_paths) != len(scan_paths):
+        raise ModelBuildError(
+            f"{len(scan_paths)} scan(s) need {len(scan_paths)} landmark file(s), one per scan "
+            f"in the same order, got {len(landmark_paths)}"
+        )
+    several = len(scan_paths) > 1
+    partial = []
+    for scan_path, lm_path in zip(scan_paths, landmark_paths, strict=True):
+        scan = read_scan(scan_path)
+        if len(scan.points_m) == 0:
+            raise FormatError(f"{scan_path}: the scan has no points")
+        lm = read_landmarks(lm_path, required=() if several else LANDMARKS)
+        if several:
+            try:
+                check_landmarks_on_surface(lm, scan.points_m, cfg)
+            except ModelBuildError as exc:
+                raise ModelBuildError(f"{lm_path}: {exc} of {scan_path.name}") from None
+        partial.append(PartialScan(scan.points_m, _scan_normals(scan), lm, name=str(scan_path)))
+
+    if several:
+        merged = merge_scans(partial, cfg)
+        points, normals, landmarks = merged.points_m, merged.normals, merged.landmarks
+        merge_info = {
+            "T_first_scan": merged.T_first_scan.tolist(),
+            "landmark_rms_m": merged.landmark_rms_m.tolist(),
+        }
+        where = ", ".join(str(p) for p in landmark_paths)
+    else:
+        points, normals, landmarks = partial[0].points_m, partial[0].normals, partial[0].landmarks
+        merge_info = None
+        where = str(landmark_paths[0])
+
+    fewest = cfg.min_segment_points * 4
+    if len(points) < fewest:
+        raise ModelBuildError(
+            f"{', '.join(str(p) for p in scan_paths)}: the scan has only {len(points)} points "
+            f"(a model needs at least {fewest})"
+        )
+    try:
+        check_landmark_names(landmarks)
+        check_landmarks(landmarks, points, cfg)
+    except ModelBuildError as exc:
+        raise ModelBuildError(f"{where}: {exc}") from None
+    try:
+        model = build_model(points, normals, landmarks, cfg, navel_height, subject_id=subject_id)
+    except ModelBuildError as exc:
+        raise ModelBuildError(f"{', '.join(str(p) for p in scan_paths)}: {exc}") from None
+
+    inputs = [
+        {"role": role, "path": str(p.resolve()), "sha256": sha256_file(p)}
+        for sp, lp in zip(scan_paths, landmark_paths, strict=True)
+        for role, p in (("scan", sp), ("landmarks", lp))
+    ]
+    provenance = {**model.provenance, "inputs": inputs}
+    if merge_info is not None:
+        provenance["merge"] = merge_info
+    if navel_height is not None:
+        provenance["navel_height_m"] = float(navel_height)
+    return dataclasses.replace(model, provenance=provenance)
+
+
+def build_model_file(
+    scan_paths: Sequence[str | Path] | str | Path,
+    landmark_paths: Sequence[str | Path] | str | Path,
+    out_path: str | Path,
+    config: Config | ModelConfig | None = None,
+    *,
+    subject_id: str = "",
+    navel_height: float | None = None,
+) -> Path:
+    """Build the model of the scans and write it to ``out_path`` (atomically).
+
+    Parameters
+    ----------
+    scan_paths : one PLY scan, or several partial scans (merged by shared landmarks).
+    landmark_paths : one landmark file (.pp or CSV) per scan, in the same order.
+    out_path : the model ``.h5`` file.
+    config : the resolved configuration (its ``[model]`` table is used).
+    subject_id : stored in the model.
+    navel_height : pelvis cut height above mid-ASIS (m) when no NAVEL landmark is given.
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+    """
+    if isinstance(scan_paths, str | Path):
+        scan_paths = [scan_paths]
+    if isinstance(landmark_paths, str | Path):
+        landmark_paths = [landmark_paths]
+    out_path = Path(out_path)
+    if not out_path.parent.exists():
+        raise FormatError(f"{out_path.parent}: output folder does not exist")
+    model = build_model_from_files(
+        scan_paths, landmark_paths, config, subject_id=subject_id, navel_height=navel_height
+    )
+    full = config if isinstance(config, Config) else None
+    write_model(out_path, model, full if full is not None else _model_config(config))
+    log.info("wrote %s", out_path)
+    return out_path

@@ -1,0 +1,254 @@
+"""Statistical outlier removal (the thesis): a point is an outlier when the mean distance to
+its ``k`` nearest neighbours (k = 150) exceeds a threshold (1 cm).
+
+Definition (the reference, :func:`mean_neighbour_distance`): for each point the mean
+Euclidean distance to its ``k`` nearest *other* points (``min(k, n - 1)`` when the cloud is
+smaller; a lone point is an outlier). A point is kept when that mean is ``<= threshold``.
+
+The thesis's fixed 1 cm presumes a dense cloud: a Kinect v2 samples a surface every
+``z / fx`` metres (3.8 mm at 1.4 m), where the mean distance of 150 neighbours of a flat
+surface is about 4.6 pixel pitches (18 mm), so a fixed 1 cm would remove every point beyond
+about 0.8 m. :func:`outlier_thresholds` therefore lets the threshold grow with depth to
+``mean_distance_px`` pitches (default 8); with ``mean_distance_px = 0`` it is the thesis's
+rule exactly.
+
+:func:`statistical_inlier_mask` gives exactly the result of the definition, much faster than
+a k-nearest-neighbour query, by deciding most points with bounds:
+
+1. points are binned in a grid over their normalised image coordinates ``(x/z, y/z)`` (cells
+   of about one pixel), and per 2 x 2-cell block the count, sum and sum of squares of the
+   points are kept. For any set S of at least k other points, the mean distance of the k
+   nearest neighbours is <= mean over S <= RMS over S, and the RMS over whole blocks costs
+   O(1) per block. Rings of blocks around the point give such an S: RMS <= threshold
+   certifies an inlier.
+2. the other points gather every neighbour within a radius R: a 3-D ball of radius R around
+   a point at depth z lies inside the normalised-coordinate box of half-width
+   ``R sqrt(1 + x^2) / (z - R)``, so the cells of that box hold every such neighbour. With
+   c >= k of them the k nearest are among them: a 32-bin histogram of their distances
+   bounds the mean of the k smallest from both sides (exactly, by a partial sort, when the
+   threshold falls between the bounds). With c < k the mean is at least
+   ``(sum + (k - c) R) / k``; above the threshold: an outlier; otherwise R doubles.
+
+``tests/test_preprocess_outliers.py`` checks the equality against the k-d tree definition.
+Reference: Rusu et al. (2008) Robotics and Autonomous Systems 56:927-941 (the PCL filter).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["mean_neighbour_distance", "outlier_thresholds", "statistical_inlier_mask"]
+
+_NBINS = 32
+#: half-widths (x, y) in cells of the rectangles tried by the fast certificate: squares,
+#: and rectangles for surfaces slanted along x or y (their k nearest spread along the other)
+_RECTS = np.array(
+    [[6, 6], [4, 9], [9, 4], [3, 12], [12, 3], [8, 8], [5, 12], [12, 5], [2, 18], [18, 2]],
+    dtype=np.int64,
+)
+_REL = 1e-9  # bounds closer than this to the threshold are settled exactly
+
+
+def mean_neighbour_distance(points_m: np.ndarray, k: int) -> np.ndarray:
+    """Mean distance (n,) of each point to its ``min(k, n - 1)`` nearest other points
+    (the definition, by a k-d tree; inf for a lone point)."""
+    p = np.asarray(points_m, float)
+    n = len(p)
+    if n < 2:
+        return np.full(n, np.inf)
+    kk = min(k, n - 1)
+    d, _ = cKDTree(p).query(p, k=kk + 1)
+    d = np.asarray(d).reshape(n, kk + 1)
+    return d[:, 1:].mean(axis=1)
+
+
+def outlier_thresholds(
+    points_m: np.ndarray, mean_distance_m: float, mean_distance_px: float = 0.0, fx: float = 1.0
+) -> np.ndarray:
+    """Per-point threshold (n,): ``max(mean_distance_m, mean_distance_px * z / fx)``."""
+    z = np.asarray(points_m, float)[:, 2]
+    return np.maximum(mean_distance_m, mean_distance_px * z / fx)
+
+
+@numba.njit(cache=True)
+def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no cover - jitted
+    n = p.shape[0]
+    ncell = ncx * ncy
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(n):
+        start[gy[i] * ncx + gx[i] + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        c = gy[i] * ncx + gx[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    ps = np.empty((n, 3), np.float64)  # the points in cell order: contiguous windows
+    for oi in range(n):
+        ps[oi, 0] = p[order[oi], 0]
+        ps[oi, 1] = p[order[oi], 1]
+        ps[oi, 2] = p[order[oi], 2]
+    # summed-area tables over the cells: count, sum of x, y, z, sum of |p|^2
+    sat = np.zeros((5, ncy + 1, ncx + 1), np.float64)
+    for i in range(n):
+        cy = gy[i] + 1
+        cx = gx[i] + 1
+        sat[0, cy, cx] += 1.0
+        sat[1, cy, cx] += p[i, 0]
+        sat[2, cy, cx] += p[i, 1]
+        sat[3, cy, cx] += p[i, 2]
+        sat[4, cy, cx] += p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2
+    for ch in range(5):
+        for cy in range(1, ncy + 1):
+            for cx in range(1, ncx + 1):
+                sat[ch, cy, cx] += sat[ch, cy - 1, cx] + sat[ch, cy, cx - 1] - sat[ch, cy - 1, cx - 1]
+    rects = _RECTS
+    keep = np.zeros(n, np.bool_)
+    stage = np.zeros(n, np.int8)
+    buf = np.empty(n, np.float64)
+    hc = np.zeros(_NBINS, np.int64)
+    hs = np.zeros(_NBINS, np.float64)
+    for oi in range(n):
+        i = order[oi]
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        pp = px * px + py * py + pz * pz
+        t = tau[i]
+        # 1. fast certificate: RMS distance over rectangles of cells around the point
+        decided = False
+        for ri in range(rects.shape[0]):
+            x0r = max(0, gx[i] - rects[ri, 0])
+            x1r = min(ncx - 1, gx[i] + rects[ri, 0]) + 1
+            y0r = max(0, gy[i] - rects[ri, 1])
+            y1r = min(ncy - 1, gy[i] + rects[ri, 1]) + 1
+            cnt = sat[0, y1r, x1r] - sat[0, y0r, x1r] - sat[0, y1r, x0r] + sat[0, y0r, x0r]
+            if cnt - 1.0 < k:
+                continue
+            sx = sat[1, y1r, x1r] - sat[1, y0r, x1r] - sat[1, y1r, x0r] + sat[1, y0r, x0r]
+            sy = sat[2, y1r, x1r] - sat[2, y0r, x1r] - sat[2, y1r, x0r] + sat[2, y0r, x0r]
+            sz = sat[3, y1r, x1r] - sat[3, y0r, x1r] - sat[3, y1r, x0r] + sat[3, y0r, x0r]
+            sq = sat[4, y1r, x1r] - sat[4, y0r, x1r] - sat[4, y1r, x0r] + sat[4, y0r, x0r]
+            val = sq - 2.0 * (px * sx + py * sy + pz * sz) + cnt * pp
+            if val < 0.0:
+                val = 0.0
+            if np.sqrt(val / (cnt - 1.0)) <= t * (1.0 - _REL):
+                keep[i] = True
+                stage[i] = 1
+                decided = True
+                break
+        if decided:
+            continue
+        # 2. exact: every neighbour within R
+        rad = 1.6 * t
+        for _ in range(64):
+            full = z[i] - rad <= 1e-9
+            if full:
+                cx0, cx1, cy0, cy1 = 0, ncx - 1, 0, ncy - 1
+            else:
+                dx = rad * np.sqrt(1.0 + xn[i] * xn[i]) / (z[i] - rad)
+                dy = rad * np.sqrt(1.0 + yn[i] * yn[i]) / (z[i] - rad)
+                cx0 = max(0, int(np.floor((xn[i] - dx - x0) / cs)) - 1)
+                cx1 = min(ncx - 1, int(np.floor((xn[i] + dx - x0) / cs)) + 1)
+                cy0 = max(0, int(np.floor((yn[i] - dy - y0) / cs)) - 1)
+                cy1 = min(ncy - 1, int(np.floor((yn[i] + dy - y0) / cs)) + 1)
+            r2 = rad * rad
+            c = 0
+            s = 0.0
+            for b in range(_NBINS):
+                hc[b] = 0
+                hs[b] = 0.0
+            for cy in range(cy0, cy1 + 1):
+                # the cells cx0..cx1 of a row hold a contiguous run of the sorted points
+                for oj in range(start[cy * ncx + cx0], start[cy * ncx + cx1 + 1]):
+                    if oj == oi:
+                        continue
+                    ex = ps[oj, 0] - px
+                    ey = ps[oj, 1] - py
+                    ez = ps[oj, 2] - pz
+                    d2 = ex * ex + ey * ey + ez * ez
+                    if full or d2 <= r2:
+                        d = np.sqrt(d2)
+                        buf[c] = d
+                        c += 1
+                        s += d
+                        if not full:
+                            bb = int(d / rad * _NBINS)
+                            if bb >= _NBINS:
+                                bb = _NBINS - 1
+                            hc[bb] += 1
+                            hs[bb] += d
+            if full:
+                kk = min(k, c)
+                if kk == 0:
+                    break
+                part = np.sort(buf[:c])
+                keep[i] = part[:kk].sum() / kk <= t
+                stage[i] = 5
+                break
+            if c >= k:
+                cum = 0
+                ssum = 0.0
+                lb = 0.0
+                ub = 0.0
+                for b in range(_NBINS):
+                    if cum + hc[b] >= k:
+                        m = k - cum
+                        lb = (ssum + m * (b * rad / _NBINS)) / k
+                        ub = (ssum + m * hs[b] / hc[b]) / k
+                        break
+                    cum += hc[b]
+                    ssum += hs[b]
+                stage[i] = 2
+                if ub <= t * (1.0 - _REL):
+                    keep[i] = True
+                elif lb > t * (1.0 + _REL):
+                    keep[i] = False
+                else:
+                    stage[i] = 3
+                    part = np.partition(buf[:c], k - 1)
+                    keep[i] = part[:k].sum() / k <= t
+                break
+            if (s + (k - c) * rad) / k > t * (1.0 + _REL):
+                stage[i] = 4
+                break  # outlier
+            rad *= 2.0
+    return keep, stage
+
+
+def statistical_inlier_mask(
+    points_m: np.ndarray,
+    k: int,
+    thresholds_m: np.ndarray | float,
+    *,
+    cell_size: float = 1.0 / 365.0,
+) -> np.ndarray:
+    """Points (n, 3) kept by the statistical outlier removal, (n,) bool.
+
+    A point is kept when the mean distance to its ``min(k, n - 1)`` nearest other points is
+    ``<= thresholds_m`` (scalar or (n,)); exactly :func:`mean_neighbour_distance`'s verdict.
+    Points must lie in front of the camera (z > 0). ``cell_size`` is the grid cell in
+    normalised image coordinates (about one pixel, 1 / fx, is fastest; any value is exact).
+    """
+    p = np.ascontiguousarray(points_m, dtype=np.float64)
+    n = len(p)
+    tau = np.broadcast_to(np.asarray(thresholds_m, float), (n,)).astype(np.float64)
+    if n < 2:
+        return np.zeros(n, bool)
+    if np.any(p[:, 2] <= 0):
+        raise ValueError("statistical_inlier_mask: points must have z > 0")
+    kk = min(int(k), n - 1)
+    xn = p[:, 0] / p[:, 2]
+    yn = p[:, 1] / p[:, 2]
+    x0, y0 = xn.min(), yn.min()
+    gx = np.floor((xn - x0) / cell_size).astype(np.int64)
+    gy = np.floor((yn - y0) / cell_size).astype(np.int64)
+    ncx, ncy = int(gx.max()) + 1, int(gy.max()) + 1
+    # distances from centred coordinates (smaller cancellation in the block sums); the
+    # ball-to-box bound from the true depths and normalised coordinates
+    pc = np.ascontiguousarray(p - p.mean(axis=0))
+    z = np.ascontiguousarray(p[:, 2])
+    keep, _ = _kernel(pc, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cell_size, tau, kk)
+    return keep

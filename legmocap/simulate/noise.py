@@ -1,0 +1,136 @@
+"""The Kinect v2 depth error model (pure numpy on rendered z-depth images).
+
+- axial noise: sigma_z(z, theta) = 1.5 - 0.5 z + 0.3 z^2 + 0.1 z^1.5 theta^2 / (pi/2 - theta)^2
+  mm (z in m, theta the incidence angle between the surface normal and the line of sight),
+  Fankhauser et al. (2015), as implemented in ``Kinect_Smoothing`` (``_axial_noise_pf``);
+- flying pixels: edge pixels replaced by a mix of the two depths, then libfreenect2's
+  edge-aware rule (``depth_packet_processor.cpp``: differ from both the 3x3 min by > 50 mm
+  and max by > 30 mm with max - min > 100 mm) drops most of them;
+- grazing dropout: no reading beyond ~80 deg incidence;
+- systematic error: a constant offset and a sinusoidal "wiggling" term in z;
+- range clip (0.5 - 4.5 m, libfreenect2 defaults) and 1 mm quantisation.
+
+Fankhauser, P. et al. (2015) Kinect v2 for mobile robot navigation: evaluation and modeling.
+ICAR, pp. 388-394, doi:10.1109/ICAR.2015.7251485.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "axial_sigma_m",
+    "incidence_angle",
+    "add_axial_noise",
+    "add_flying_pixels",
+    "grazing_dropout",
+    "systematic_error_m",
+    "to_depth_units",
+]
+
+
+def axial_sigma_m(z_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """Fankhauser et al. (2015) axial noise in metres; theta clipped to 88 deg."""
+    z = np.asarray(z_m, float)
+    th = np.clip(np.asarray(theta_rad, float), 0.0, np.radians(88.0))
+    mm = 1.5 - 0.5 * z + 0.3 * z**2 + 0.1 * z**1.5 * th**2 / (np.pi / 2 - th) ** 2
+    return 1e-3 * mm
+
+
+def incidence_angle(normals: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """Angle (rad) between surface normals (..., 3) and the lines of sight (..., 3)."""
+    r = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    n = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+    return np.arccos(np.clip(np.abs(np.sum(r * n, axis=-1)), 0.0, 1.0))
+
+
+def add_axial_noise(
+    z_m: np.ndarray, theta_rad: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """z + N(0, sigma_z(z, theta)) where z > 0."""
+    valid = z_m > 0
+    out = z_m.copy()
+    out[valid] += rng.standard_normal(valid.sum()) * axial_sigma_m(z_m[valid], theta_rad[valid])
+    return out
+
+
+def _neighbour_stack(z: np.ndarray) -> np.ndarray:
+    """The 8 neighbours of every pixel, (8, H, W) (edge pixels repeat the border)."""
+    p = np.pad(z, 1, mode="edge")
+    h, w = z.shape
+    return np.stack(
+        [p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+         if (dy, dx) != (0, 0)]
+    )  # fmt: skip
+
+
+def add_flying_pixels(
+    z_m: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    probability: float,
+    edge_filter: bool,
+    filter_efficiency: float,
+    jump_m: float = 0.04,
+) -> np.ndarray:
+    """Mix edge pixels with their farthest-differing neighbour, then apply the edge filter.
+
+    A pixel is on an edge when a 4-neighbour differs by more than ``jump_m`` (no-reading
+    neighbours count as far background at 8 m, like a missing return). With
+    ``probability`` it takes ``w z + (1 - w) z_nb``, w ~ U(0, 1). The libfreenect2 rule
+    then removes mixed pixels that differ from both the 3x3 minimum (> 50 mm) and maximum
+    (> 30 mm) with a 3x3 range > 100 mm, with ``filter_efficiency`` (the IR-amplitude part of
+    the real rule is not simulated).
+    """
+    z = np.where(z_m > 0, z_m, 8.0)
+    nb = _neighbour_stack(z)
+    four = nb[[1, 3, 4, 6]]
+    diff = four - z[None]
+    k = np.argmax(np.abs(diff), axis=0)
+    far = np.take_along_axis(four, k[None], 0)[0]
+    edge = (np.abs(far - z) > jump_m) & (z_m > 0)
+    mix = edge & (rng.random(z.shape) < probability)
+    w = rng.random(z.shape)
+    out = z_m.copy()
+    mixed = np.where(far < 7.9, w * z + (1 - w) * far, z)
+    out[mix] = mixed[mix]
+    if edge_filter:
+        zz = np.where(out > 0, out, 8.0)
+        nb = _neighbour_stack(zz)
+        lo, hi = np.minimum(nb.min(0), zz), np.maximum(nb.max(0), zz)
+        reject = (zz - lo > 0.05) & (hi - zz > 0.03) & (hi - lo > 0.1) & (out > 0)
+        reject &= rng.random(z.shape) < filter_efficiency
+        out[reject] = 0.0
+    return out
+
+
+def grazing_dropout(
+    z_m: np.ndarray,
+    theta_rad: np.ndarray,
+    rng: np.random.Generator,
+    start_deg: float,
+    full_deg: float,
+) -> np.ndarray:
+    """Drop readings with a probability rising from 0 at ``start_deg`` to 1 at ``full_deg``."""
+    p = np.clip((np.degrees(theta_rad) - start_deg) / (full_deg - start_deg), 0.0, 1.0)
+    out = z_m.copy()
+    out[rng.random(z_m.shape) < p**2] = 0.0
+    return out
+
+
+def systematic_error_m(
+    z_m: np.ndarray, offset_m: float, wiggle_amplitude_m: float, wiggle_period_m: float
+) -> np.ndarray:
+    """Constant offset plus a sinusoidal wiggling error in z (Corti et al. 2016, qualitative;
+    the libfreenect2 offset of issue #144 was ~24 mm)."""
+    return offset_m + wiggle_amplitude_m * np.sin(2 * np.pi * z_m / wiggle_period_m)
+
+
+def to_depth_units(
+    z_m: np.ndarray, depth_scale: float, min_depth_m: float | None, max_depth_m: float | None
+) -> np.ndarray:
+    """Clip to the range (0 outside) and quantise to uint16 depth units."""
+    z = np.where(np.isfinite(z_m), z_m, 0.0)
+    if min_depth_m is not None:
+        z = np.where((z >= min_depth_m) & (z <= max_depth_m), z, 0.0)
+    return np.clip(np.rint(z * depth_scale), 0, 65535).astype(np.uint16)

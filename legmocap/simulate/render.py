@@ -1,0 +1,157 @@
+"""Depth rendering with Open3D's ray casting: the posed body, a floor and a wall.
+
+Set-up (``default_camera_pose``): the sensor stands about 1.5 m to the subject's right, at
+about knee-to-hip height, looking at the right leg horizontally (tilted a few degrees down),
+so the camera's z axis points toward the subject's left (-Z of the body frame), its y axis
+down and its x axis forward: **the subject faces the image's +x direction** (to the right of
+the image). The floor is the plane y = 0 of the body frame; a wall stands 1.2 m behind the
+subject's left side (about 2.8 m from the sensor), parallel to the image plane.
+
+Each pixel's ray goes through the distorted pixel centre (``CameraIntrinsics.pixel_rays``),
+and the image stores z (not the ray length), as the Kinect v2 decoder does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import invert_transform, make_transform, rot_x, transform_points
+
+__all__ = [
+    "FLOOR_LABEL",
+    "WALL_LABEL",
+    "NO_HIT",
+    "Room",
+    "RenderResult",
+    "default_camera_pose",
+    "Renderer",
+]
+
+FLOOR_LABEL = 5
+WALL_LABEL = 6
+NO_HIT = -1
+
+
+@dataclass(frozen=True)
+class Room:
+    """Floor (y = 0) and one wall (z = wall_z_m) of the body frame, half-extent in metres."""
+
+    wall_z_m: float = -1.2
+    extent_m: float = 6.0
+    wall: bool = True
+
+    def meshes(self) -> list[tuple[np.ndarray, np.ndarray, int]]:
+        e = self.extent_m
+        floor = np.array([[-e, 0, -e], [e, 0, -e], [e, 0, e], [-e, 0, e]], float)
+        out = [(floor, np.array([[0, 2, 1], [0, 3, 2]]), FLOOR_LABEL)]
+        if self.wall:
+            w = self.wall_z_m
+            wall = np.array([[-e, -0.5, w], [e, -0.5, w], [e, 2 * e, w], [-e, 2 * e, w]], float)
+            out.append((wall, np.array([[0, 1, 2], [0, 2, 3]]), WALL_LABEL))
+        return out
+
+    def floor_plane_body(self) -> np.ndarray:
+        """(4,) [nx, ny, nz, d] with n.x + d = 0, n up, in the body frame."""
+        return np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def default_camera_pose(
+    right_of_midline_m: float = 1.6,
+    height_m: float = 0.75,
+    forward_m: float = 0.15,
+    tilt_down_deg: float = 5.0,
+) -> np.ndarray:
+    """``T_body_camera`` (4, 4): camera on the subject's right looking at the right leg."""
+    r = np.column_stack([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # x fwd, y down, z left
+    r = r @ rot_x(-np.radians(tilt_down_deg))
+    return make_transform(r, np.array([forward_m, height_m, right_of_midline_m]))
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """One rendered image: z_m (H, W) float64 (0 = no hit), normals (H, W, 3) camera frame
+    (facing the camera), label (H, W) int8 (body segment id 0-4, FLOOR_LABEL, WALL_LABEL,
+    NO_HIT), points_m (H, W, 3) the hit points in the camera frame."""
+
+    z_m: np.ndarray
+    normals: np.ndarray
+    label: np.ndarray
+    points_m: np.ndarray
+
+
+class Renderer:
+    """Ray casts one posed scene; build one per frame (scene construction is cheap).
+
+    vertices_camera : (n, 3) posed body vertices in the camera frame (None: empty room);
+    triangles : (m, 3); triangle_labels : (m,) segment ids.
+    """
+
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        T_camera_body: np.ndarray,
+        room: Room,
+        vertices_camera: np.ndarray | None,
+        triangles: np.ndarray | None,
+        triangle_labels: np.ndarray | None,
+    ):
+        self.intrinsics = intrinsics
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.labels: dict[int, np.ndarray] = {}
+        for v, t, lab in room.meshes():
+            gid = self.scene.add_triangles(
+                transform_points(T_camera_body, v).astype(np.float32), t.astype(np.uint32)
+            )
+            self.labels[gid] = np.full(len(t), lab, np.int8)
+        if vertices_camera is not None:
+            gid = self.scene.add_triangles(
+                np.ascontiguousarray(vertices_camera, np.float32),
+                np.ascontiguousarray(triangles, np.uint32),
+            )
+            self.labels[gid] = np.asarray(triangle_labels, np.int8)
+        self.body_id = gid if vertices_camera is not None else None
+
+    def rays(self, jitter: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) ray directions (x/z, y/z, 1), optionally shifted by jitter (H, W, 2)."""
+        r = self.intrinsics.pixel_rays()
+        if jitter is not None:
+            r = r + jitter
+        return np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=-1)
+
+    def cast(self, directions: np.ndarray) -> RenderResult:
+        """Cast rays from the camera centre along directions (H, W, 3) with z component 1."""
+        h, w = directions.shape[:2]
+        rays = np.zeros((h * w, 6), np.float32)
+        rays[:, 3:] = directions.reshape(-1, 3)
+        ans = self.scene.cast_rays(o3d.core.Tensor(rays))
+        t = ans["t_hit"].numpy().astype(np.float64)
+        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        pid = ans["primitive_ids"].numpy().astype(np.int64)
+        normals = ans["primitive_normals"].numpy().astype(np.float64)
+        hit = np.isfinite(t)
+        label = np.full(h * w, NO_HIT, np.int8)
+        for g, labs in self.labels.items():
+            sel = hit & (gid == g)
+            label[sel] = labs[pid[sel]]
+        d = directions.reshape(-1, 3)
+        z = np.where(hit, t * d[:, 2], 0.0)
+        flip = np.sum(normals * d, axis=1) > 0
+        normals[flip] *= -1
+        pts = np.where(hit[:, None], t[:, None] * d, 0.0)
+        return RenderResult(
+            z.reshape(h, w), normals.reshape(h, w, 3), label.reshape(h, w), pts.reshape(h, w, 3)
+        )
+
+    def distance(self, points_camera: np.ndarray) -> np.ndarray:
+        """Unsigned distance of points (n, 3) to everything in the scene."""
+        q = o3d.core.Tensor(np.ascontiguousarray(points_camera, np.float32))
+        return self.scene.compute_distance(q).numpy().astype(np.float64)
+
+
+def body_to_camera(T_body_camera: np.ndarray) -> np.ndarray:
+    """``T_camera_body`` from ``T_body_camera``."""
+    return invert_transform(T_body_camera)

@@ -1,0 +1,110 @@
+"""The kinematic chain for the solvers: poses, joint axes and point Jacobians in q.
+
+Derivatives use a local increment of the pelvis orientation: the solvers update
+``R_pelvis <- exp([d_omega]) R_pelvis`` (a rotation about the camera axes, d_omega (3,)),
+so the 11 increment coordinates are ``[d_t (3), d_omega (3), d_hip (3), d_knee, d_ankle]``.
+Every other coordinate is additive, as in q. A world point x on segment k moves with
+``dx/d(coordinate j) = a_j x (x - o_j)`` for the rotational coordinates (axis a_j through
+o_j, both in the camera frame) and ``dx/dt = I`` for the pelvis translation (the standard
+articulated-ICP Jacobian; e.g. Pellegrini et al. 2008, Tagliasacchi et al. 2015).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rotvec_to_matrix
+from legmocap.models.articulated import ArticulatedModel, forward_kinematics
+
+__all__ = ["ChainState", "chain_state", "point_jacobian", "apply_increment", "continuous_rotvec"]
+
+#: first segment moved by each coordinate (pelvis 0, thigh 1, shank 2, foot 3)
+FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3])
+
+
+@dataclass(frozen=True)
+class ChainState:
+    """Poses and joint axes at one q.
+
+    poses : (4, 4, 4) T_camera_segment; axes : (11, 3) world axis of every rotational
+    coordinate (rows 0-2 unused); centres : (11, 3) a point on each axis (rows 3-5: the
+    pelvis origin).
+    """
+
+    q: np.ndarray
+    poses: np.ndarray
+    axes: np.ndarray
+    centres: np.ndarray
+
+
+def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
+    """Forward kinematics plus the world joint axes at q."""
+    poses = forward_kinematics(model, q)
+    Rp, tp = poses[0, :3, :3], poses[0, :3, 3]
+    axes = np.zeros((11, 3))
+    centres = np.zeros((11, 3))
+    axes[3:6] = np.eye(3)
+    centres[3:6] = tp
+    hip = Rp @ model.hip_in_pelvis_m + tp
+    rz = rot_z(q[6])
+    axes[6] = Rp[:, 2]
+    axes[7] = Rp @ rz[:, 0]
+    axes[8] = Rp @ rz @ rot_x(q[7])[:, 1]
+    centres[6:9] = hip
+    Rt, tt = poses[1, :3, :3], poses[1, :3, 3]
+    axes[9] = -(Rt @ model.knee_axis_thigh)
+    centres[9] = Rt @ model.knee_in_thigh_m + tt
+    Rs, ts = poses[2, :3, :3], poses[2, :3, 3]
+    axes[10] = Rs @ model.ankle_axis_shank
+    centres[10] = Rs @ model.ankle_in_shank_m + ts
+    return ChainState(q=np.asarray(q, float), poses=poses, axes=axes, centres=centres)
+
+
+def point_jacobian(state: ChainState, x: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """d x / d increment for world points x (n, 3) on segments ``segment`` (n,) -> (n, 3, 11)."""
+    n = len(x)
+    J = np.zeros((n, 3, 11))
+    J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
+    for j in range(3, 11):
+        moved = segment >= FIRST_SEGMENT[j]
+        if not moved.any():
+            continue
+        J[moved, :, j] = np.cross(state.axes[j], x[moved] - state.centres[j])
+    return J
+
+
+def continuous_rotvec(rotvec: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """The rotation vector equivalent to ``rotvec`` (angle +- 2 pi) nearest ``previous``.
+
+    Keeps q[3:6] continuous over time when the pelvis orientation is near a half turn, so
+    trajectories of q can be filtered.
+    """
+    rotvec = np.asarray(rotvec, float)
+    if previous is None or not np.all(np.isfinite(previous)):
+        return rotvec
+    angle = np.linalg.norm(rotvec)
+    if angle < 1e-9:
+        return rotvec
+    axis = rotvec / angle
+    cands = [rotvec + k * 2 * np.pi * axis for k in (-2, -1, 1, 2)] + [rotvec]
+    return min(cands, key=lambda r: float(np.sum((r - previous) ** 2)))
+
+
+def apply_increment(q: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """q after an increment (see module docstring); the pelvis rotation vector stays continuous."""
+    out = np.array(q, float)
+    out[0:3] += delta[0:3]
+    R = rotvec_to_matrix(delta[3:6]) @ rotvec_to_matrix(q[3:6])
+    out[3:6] = continuous_rotvec(matrix_to_rotvec(R), q[3:6])
+    out[6:] += delta[6:]
+    return out
+
+
+def increment_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """The increment that takes q_from to q_to (pelvis rotation as a camera-frame rotvec)."""
+    d = np.asarray(q_to, float) - np.asarray(q_from, float)
+    R = rotvec_to_matrix(q_to[3:6]) @ rotvec_to_matrix(q_from[3:6]).T
+    d[3:6] = matrix_to_rotvec(R)
+    return d

@@ -1,0 +1,192 @@
+"""Closest model points per segment, in the segment's own frame.
+
+Each segment's surface is indexed once (it is rigid in its frame): either a k-d tree
+(scipy cKDTree) or a precomputed voxel field of candidate nearest points (the per-segment
+distance fields of DART, Schmidt et al. 2014/2015, here storing the indices of the
+``n_candidates`` model points nearest each cell centre; the exact nearest among them is then
+taken per query point). Queries transform the data into each segment's frame.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from legmocap.models.articulated import ArticulatedModel
+
+__all__ = ["SegmentIndex", "ModelIndex", "model_index"]
+
+
+@numba.njit(cache=True)
+def _grid_nearest(local, grid, origin, cell_m, points, neighbours, max_d):  # pragma: no cover
+    n = local.shape[0]
+    nx, ny, nz, k = grid.shape
+    idx = np.full(n, -1, np.int64)
+    dist = np.full(n, np.inf)
+    for p in range(n):
+        cx = int(np.floor((local[p, 0] - origin[0]) / cell_m + 0.5))
+        cy = int(np.floor((local[p, 1] - origin[1]) / cell_m + 0.5))
+        cz = int(np.floor((local[p, 2] - origin[2]) / cell_m + 0.5))
+        if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
+            continue
+        best = -1
+        bd = np.inf
+        for j in range(k):
+            c = grid[cx, cy, cz, j]
+            if c < 0:
+                break
+            d = 0.0
+            for a in range(3):
+                e = points[c, a] - local[p, a]
+                d += e * e
+            if d < bd:
+                bd = d
+                best = c
+        if best < 0:
+            continue
+        # descend the model's neighbour graph until no neighbour is nearer
+        for _ in range(4):
+            moved = False
+            for j in range(neighbours.shape[1]):
+                c = neighbours[best, j]
+                d = 0.0
+                for a in range(3):
+                    e = points[c, a] - local[p, a]
+                    d += e * e
+                if d < bd:
+                    bd = d
+                    best = c
+                    moved = True
+            if not moved:
+                break
+        bd = np.sqrt(bd)
+        if bd <= max_d:
+            idx[p] = best
+            dist[p] = bd
+    return idx, dist
+
+
+@dataclass
+class SegmentIndex:
+    """Nearest-point index of one segment (local frame).
+
+    points, normals : (n, 3); cut_normals (c, 3), cut_offsets (c,): transition planes.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    cut_normals: np.ndarray
+    cut_offsets: np.ndarray
+    tree: cKDTree
+    grid_origin: np.ndarray | None = None
+    grid_cell_m: float = 0.0
+    grid: np.ndarray | None = None  # (nx, ny, nz, k) int32, -1 = none
+    neighbours: np.ndarray | None = None  # (n, 8) model-point neighbour graph (refinement)
+
+    def build_grid(self, cell_m: float, margin_m: float, n_candidates: int) -> None:
+        """Precompute the candidate field over the bounding box grown by margin_m.
+
+        The model points are binned into cells; a Euclidean distance transform of the
+        occupied cells (scipy.ndimage) gives every cell its nearest occupied cell, whose
+        points (up to ``n_candidates``) become the cell's candidates.
+        """
+        lo = self.points.min(0) - margin_m
+        hi = self.points.max(0) + margin_m
+        dims = np.ceil((hi - lo) / cell_m).astype(int) + 1
+        cell = np.floor((self.points - lo) / cell_m + 0.5).astype(np.int64)
+        flat = np.ravel_multi_index(cell.T, dims)
+        order = np.argsort(flat, kind="stable")
+        flat_sorted = flat[order]
+        first = np.searchsorted(flat_sorted, flat_sorted, side="left")
+        rank = np.arange(len(flat_sorted)) - first
+        keep = rank < n_candidates
+        table = np.full((int(np.prod(dims)), n_candidates), -1, np.int32)
+        table[flat_sorted[keep], rank[keep]] = order[keep]
+        occupied = np.zeros(dims, bool)
+        occupied.flat[flat] = True
+        dist, nearest = ndimage.distance_transform_edt(
+            ~occupied, return_indices=True, sampling=cell_m
+        )
+        src = np.ravel_multi_index(nearest.reshape(3, -1), dims)
+        grid = table[src]
+        grid[dist.reshape(-1) > margin_m + cell_m] = -1
+        self.grid = grid.reshape(*dims, n_candidates)
+        _, nb = self.tree.query(self.points, k=min(9, len(self.points)))
+        self.neighbours = np.asarray(nb, np.int32).reshape(len(self.points), -1)
+        self.grid_origin = lo
+        self.grid_cell_m = cell_m
+
+    def nearest(self, local: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest model point index (-1 = none) and distance (inf) for local points (n, 3)."""
+        n = len(local)
+        if self.grid is None:
+            d, i = self.tree.query(local, k=1, distance_upper_bound=max_distance_m)
+            i = np.where(np.isfinite(d), i, -1)
+            return i, d
+        return _grid_nearest(
+            np.ascontiguousarray(local, np.float64),
+            self.grid,
+            self.grid_origin,
+            self.grid_cell_m,
+            self.points,
+            self.neighbours,
+            max_distance_m,
+        )
+
+    def beyond_cuts(self, local: np.ndarray) -> np.ndarray:
+        """(n,) bool: points beyond one of the segment's transition planes."""
+        if len(self.cut_offsets) == 0:
+            return np.zeros(len(local), bool)
+        return np.any(local @ self.cut_normals.T > self.cut_offsets, axis=1)
+
+
+@dataclass
+class ModelIndex:
+    """The four segment indices of a model, plus a fixed subsample of model points per
+    segment for the model-to-data terms."""
+
+    segments: list[SegmentIndex]
+    sample_idx: list[np.ndarray]
+
+
+_CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}
+
+
+def model_index(
+    model: ArticulatedModel,
+    *,
+    method: str = "grid",
+    cell_m: float = 0.004,
+    margin_m: float = 0.05,
+    n_candidates: int = 4,
+    model_samples: int = 250,
+) -> ModelIndex:
+    """Build (or reuse, for the same model object and options) the model's closest-point index."""
+    key = (id(model), method, cell_m, margin_m, n_candidates, model_samples)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0]() is model:
+        return hit[1]
+    segs = []
+    samples = []
+    rng = np.random.default_rng(0)
+    for seg in model.segments:
+        pts = np.asarray(seg.points_m, float)
+        nrm = np.asarray(seg.normals, float)
+        cn = np.array([c.normal for c in seg.cut_planes], float).reshape(-1, 3)
+        co = np.array([c.offset_m for c in seg.cut_planes], float)
+        si = SegmentIndex(pts, nrm, cn, co, cKDTree(pts))
+        if method == "grid":
+            si.build_grid(cell_m, margin_m, n_candidates)
+        segs.append(si)
+        k = min(model_samples, len(pts))
+        samples.append(np.sort(rng.choice(len(pts), size=k, replace=False)))
+    index = ModelIndex(segs, samples)
+    for k in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
+        del _CACHE[k]
+    _CACHE[key] = (weakref.ref(model), index)
+    return index

@@ -1,0 +1,184 @@
+"""First-frame pose without a manual guess, and the wider search of failure recovery.
+
+Global registration of the model in its scan pose to the cloud: the principal axis of the
+model (the leg's long axis) is aligned with the cloud's, in both directions, and the model
+is turned about that axis to ``init_hypotheses`` evenly spaced angles; each hypothesis is
+placed so that its camera-facing points share the cloud's centroid, then refined by rigid
+ICP (pelvis 6 DOF, joints at the scan pose), and the best few by fit are refined by the
+full articulated solver. The best by fit score wins. An optional initial q (a pose file)
+is tried first and kept when it fits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from legmocap.config import TrackConfig
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import (
+    axis_angle_matrix,
+    make_transform,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+    unit,
+)
+from legmocap.models.articulated import ArticulatedModel
+from legmocap.tracking.chain import apply_increment
+from legmocap.tracking.closest import ModelIndex
+from legmocap.tracking.lm import SolveResult, solve_lm
+from legmocap.tracking.terms import FrameData
+
+__all__ = ["global_hypotheses", "initialise", "local_hypotheses", "best_of"]
+
+PELVIS_ONLY = np.array([True] * 6 + [False] * 5)
+
+
+def _principal_axis(points: np.ndarray) -> np.ndarray:
+    c = points - points.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    return vecs[:, -1]
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking unit a to unit b."""
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    c = float(np.clip(a @ b, -1, 1))
+    if s < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        perp = unit(np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0]))
+        return axis_angle_matrix(perp, np.pi)
+    return axis_angle_matrix(axis / s, np.arctan2(s, c))
+
+
+def _model_scan_points(model: ArticulatedModel, step: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    pts, nrm = [], []
+    for seg in model.segments:
+        T = seg.T_scan_segment
+        pts.append(seg.points_m[::step] @ T[:3, :3].T + T[:3, 3])
+        nrm.append(seg.normals[::step] @ T[:3, :3].T)
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def _q_from_rigid(model: ArticulatedModel, T_cam_scan: np.ndarray) -> np.ndarray:
+    """q of the scan pose moved rigidly by T_cam_scan (joints at the scan pose)."""
+    q = model.q_scan.copy()
+    T_scan_pelvis = make_transform(rotvec_to_matrix(q[3:6]), q[0:3])
+    T = T_cam_scan @ T_scan_pelvis
+    q[0:3] = T[:3, 3]
+    q[3:6] = matrix_to_rotvec(T[:3, :3])
+    return q
+
+
+def global_hypotheses(model: ArticulatedModel, points: np.ndarray, n_angles: int) -> list[np.ndarray]:
+    """Rigid placements of the scan-pose model on the cloud (see module docstring)."""
+    mp, mn = _model_scan_points(model)
+    cm = mp.mean(0)
+    axis_m = _principal_axis(mp)
+    cd = points.mean(0)
+    axis_d = _principal_axis(points)
+    out = []
+    for sign in (1.0, -1.0):
+        R_align = _rotation_between(axis_m, sign * axis_d)
+        for k in range(n_angles):
+            R = axis_angle_matrix(axis_d, 2 * np.pi * k / n_angles) @ R_align
+            t = cd - R @ cm
+            for _ in range(2):  # centre the camera-facing side on the data
+                x = mp @ R.T + t
+                front = np.einsum("ij,ij->i", mn @ R.T, x) < 0
+                if front.sum() < 10:
+                    break
+                t = t + cd - x[front].mean(0)
+            out.append(_q_from_rigid(model, make_transform(R, t)))
+    # the scan frame may be the camera frame (e.g. a scan made with the same sensor)
+    out.append(model.q_scan.copy())
+    return out
+
+
+def local_hypotheses(q_last: np.ndarray, q_pred: np.ndarray | None, points: np.ndarray,
+                     model: ArticulatedModel) -> list[np.ndarray]:  # fmt: skip
+    """A wider search around the last good pose (failure recovery)."""
+    base = [np.array(q_last, float)]
+    if q_pred is not None:
+        base.append(np.array(q_pred, float))
+    out = list(base)
+    for dj in ([20, 0, 0, 0, 0], [-20, 0, 0, 0, 0], [0, 0, 0, 30, 0], [0, 0, 0, -30, 0],
+               [20, 0, 0, 40, 0], [0, 10, 0, 0, 0], [0, -10, 0, 0, 0], [0, 0, 0, 0, 20],
+               [0, 0, 0, 0, -20]):  # fmt: skip
+        d = np.zeros(11)
+        d[6:] = np.radians(dj)
+        out.append(apply_increment(base[0], d))
+    return out
+
+
+def pelvis_tilt_variants(model: ArticulatedModel, q: np.ndarray,
+                         angles_deg=(-24.0, -12.0, 12.0, 24.0)) -> list[np.ndarray]:  # fmt: skip
+    """q with the pelvis tilted about its own Z axis through the hip, thigh held in place.
+
+    A lateral view barely constrains pelvis tilt against hip flexion (the pelvis surface is
+    smooth and its far side unseen): these variants explore that valley explicitly.
+    """
+    R = rotvec_to_matrix(q[3:6])
+    t = q[0:3]
+    hip_c = R @ model.hip_in_pelvis_m + t
+    out = []
+    for a in np.radians(angles_deg):
+        R2 = R @ axis_angle_matrix(np.array([0.0, 0.0, 1.0]), a)
+        v = np.array(q, float)
+        v[0:3] = hip_c - R2 @ model.hip_in_pelvis_m
+        v[3:6] = matrix_to_rotvec(R2)
+        v[6] = q[6] - a
+        out.append(v)
+    return out
+
+
+def best_of(results: list[SolveResult]) -> SolveResult:
+    """The hypothesis with the best fit score."""
+    return min(results, key=lambda r: r.stats.score)
+
+
+def initialise(
+    model: ArticulatedModel,
+    index: ModelIndex,
+    frame: FrameData,
+    config: TrackConfig,
+    intrinsics: CameraIntrinsics,
+    initial_q: np.ndarray | None = None,
+) -> SolveResult:
+    """Pose of a first (or lost) frame by global registration; see module docstring."""
+    full_iters = max(config.max_iterations, 30)
+    if initial_q is not None:
+        res = solve_lm(model, index, frame, initial_q, config, intrinsics,
+                       max_iterations=full_iters)  # fmt: skip
+        if res.stats.inlier_ratio >= config.min_inlier_ratio and res.stats.rmse_m <= config.max_rmse_m:
+            return res
+    sub = FrameData(
+        frame.points[:: max(1, len(frame.points) // 400)],
+        frame.n_points_total,
+        frame.depth_m,
+        frame.foreground,
+        frame.nearest_fg,
+        frame.crop_origin,
+    )
+    rigid = []
+    for q in global_hypotheses(model, frame.points, max(config.init_hypotheses, 1)):
+        r = solve_lm(model, index, sub, q, config, intrinsics, free=PELVIS_ONLY,
+                     max_iterations=12)  # fmt: skip
+        rigid.append(r)
+    rigid.sort(key=lambda r: r.stats.score)
+    full = [
+        solve_lm(model, index, frame, r.q, config, intrinsics, max_iterations=full_iters)
+        for r in rigid[:3]
+    ]
+    return explore_tilt(model, index, frame, config, intrinsics, best_of(full))
+
+
+def explore_tilt(model, index, frame, config, intrinsics, res: SolveResult) -> SolveResult:
+    """Refine the pelvis-tilt variants of a fit and keep the best (see pelvis_tilt_variants)."""
+    iters = max(config.max_iterations, 30)
+    cands = [res] + [
+        solve_lm(model, index, frame, q, config, intrinsics, max_iterations=iters)
+        for q in pelvis_tilt_variants(model, res.q)
+    ]
+    return best_of(cands)

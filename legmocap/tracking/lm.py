@@ -1,0 +1,141 @@
+"""Articulated ICP in reduced coordinates: Gauss-Newton / Levenberg-Marquardt on q.
+
+Each iteration recomputes the closest points at the current pose (ICP), stacks the rows of
+``terms.py`` (data-to-model, model-to-data visibility, temporal prior, joint limits), and
+takes one damped Gauss-Newton step ``(J^T W J + lambda diag(J^T W J)) delta = -J^T W r`` in
+the 11 increment coordinates of ``chain.py``; robust kernels by iteratively reweighted least
+squares. Because the unknowns are the chain's own coordinates, the joint constraints hold
+exactly at every iterate (Pellegrini et al. 2008; Tagliasacchi et al. 2015).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from legmocap.config import TrackConfig
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.models.articulated import ArticulatedModel
+from legmocap.tracking.chain import apply_increment, chain_state
+from legmocap.tracking.closest import ModelIndex
+from legmocap.tracking.terms import FrameData, data_to_model, model_to_data, prior_rows
+
+__all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm"]
+
+_STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 8)
+
+
+@dataclass(frozen=True)
+class FitStats:
+    """Quality of a fit: RMS distance of inliers, inlier fraction, per segment."""
+
+    rmse_m: float
+    inlier_ratio: float
+    segment_rmse_m: np.ndarray
+    segment_inliers: np.ndarray
+    free_space_rms_m: float = 0.0
+
+    @property
+    def score(self) -> float:
+        """Lower is better: RMS residual inflated by the unexplained data (for hypotheses)."""
+        return (self.rmse_m + 0.5 * self.free_space_rms_m) / max(self.inlier_ratio, 1e-3) ** 2
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    stats: FitStats
+
+
+def fit_stats(distances: np.ndarray, segment: np.ndarray, n_points: int, inlier_m: float) -> FitStats:
+    """Statistics of the data-to-model matches (inliers: matched within inlier_m)."""
+    inl = np.isfinite(distances) & (distances <= inlier_m) & (segment >= 0)
+    n_in = int(inl.sum())
+    rmse = float(np.sqrt(np.mean(distances[inl] ** 2))) if n_in else float("inf")
+    seg_rmse = np.full(4, np.nan)
+    seg_n = np.zeros(4, int)
+    for k in range(4):
+        m = inl & (segment == k)
+        seg_n[k] = int(m.sum())
+        if seg_n[k]:
+            seg_rmse[k] = float(np.sqrt(np.mean(distances[m] ** 2)))
+    return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n)
+
+
+def solve_lm(
+    model: ArticulatedModel,
+    index: ModelIndex,
+    frame: FrameData,
+    q0: np.ndarray,
+    config: TrackConfig,
+    intrinsics: CameraIntrinsics,
+    q_pred: np.ndarray | None = None,
+    *,
+    free: np.ndarray | None = None,
+    max_iterations: int | None = None,
+    use_model_to_data: bool = True,
+) -> SolveResult:
+    """Fit q to one frame starting from q0.
+
+    free : (11,) bool coordinates that may move (default all); q_pred : the temporal prior's
+    prediction (None: no prior). Returns the fit and its statistics at the last evaluation.
+    """
+    q = np.array(q0, float)
+    free = np.ones(11, bool) if free is None else np.asarray(free, bool)
+    iters = config.max_iterations if max_iterations is None else max_iterations
+    converged = False
+    lam = config.lm_damping
+    stats = None
+    it = 0
+    for it in range(1, iters + 1):
+        state = chain_state(model, q)
+        dt = data_to_model(state, index, frame.points, config)
+        stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.max_correspondence_m)
+        scale = max(dt.weight_sum, 1.0)
+        A, r, w = [dt.A], [dt.r], [dt.w]
+        if use_model_to_data and config.free_space_weight > 0:
+            Am, rm, wm, n_checked = model_to_data(state, index, frame, intrinsics, config)
+            if len(rm):
+                A.append(Am)
+                r.append(rm)
+                w.append(wm * config.free_space_weight * scale / max(n_checked, 1))
+                stats = FitStats(
+                    stats.rmse_m,
+                    stats.inlier_ratio,
+                    stats.segment_rmse_m,
+                    stats.segment_inliers,
+                    float(np.sqrt(np.sum(rm**2) / max(n_checked, 1))),
+                )
+        Ap, rp, wp = prior_rows(q, q_pred, config, scale)
+        A.append(Ap)
+        r.append(rp)
+        w.append(wp)
+        A = np.concatenate(A)[:, free]
+        r = np.concatenate(r)
+        w = np.concatenate(w)
+        if len(r) == 0:
+            break
+        Aw = A * w[:, None]
+        H = A.T @ Aw
+        g = Aw.T @ r
+        H[np.diag_indices_from(H)] += lam * np.diag(H) + 1e-9 * scale
+        try:
+            step = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            break
+        delta = np.zeros(11)
+        delta[free] = step
+        over = np.max(np.abs(delta) / _STEP_LIMIT)
+        if over > 1.0:
+            delta /= over
+        q = apply_increment(q, delta)
+        size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:]).max())
+        if size < config.convergence_step:
+            converged = True
+            break
+    if stats is None:
+        stats = FitStats(float("inf"), 0.0, np.full(4, np.nan), np.zeros(4, int))
+    return SolveResult(q=q, converged=converged, iterations=it, stats=stats)

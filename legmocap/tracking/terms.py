@@ -1,0 +1,292 @@
+"""Residual terms of the articulated fit, each returning rows of a weighted least-squares system.
+
+* data-to-model: every (subsampled) data point to its closest visible model point of the
+  segment it is nearest to, point-to-point and point-to-plane, points beyond a segment's
+  transition plane ignored for that segment, back-facing model points attract no data;
+  each segment's residuals weighted by 1 / its point count (thesis); robust kernel (IRLS).
+* model-to-data (visibility): model points that face the camera and project into the image
+  are checked against the observed depth image. A model point in front of the observed
+  foreground surface is pushed back along the ray (Ganapathi et al. 2012, free space); a
+  model point that projects onto background (observed depth behind it) is pulled in the
+  image plane toward the nearest foreground pixel through a distance transform of the
+  silhouette (the 2D registration term of Tagliasacchi et al. 2015).
+* priors: constant-velocity temporal prior and soft joint limits on q.
+
+Rows are returned as (A (m, 11), r (m,), w (m,)) for the increment of ``chain.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from legmocap.config import TrackConfig
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.tracking.chain import ChainState, increment_between, point_jacobian
+from legmocap.tracking.closest import ModelIndex
+
+__all__ = [
+    "JOINT_LIMITS_RAD",
+    "FrameData",
+    "frame_data",
+    "DataTerm",
+    "data_to_model",
+    "model_to_data",
+    "robust_weights",
+    "prior_rows",
+]
+
+#: soft bounds of q[6:11] (hip flexion, adduction, internal rotation, knee, ankle), radians
+JOINT_LIMITS_RAD = np.radians(
+    np.array([[-35.0, 140.0], [-45.0, 50.0], [-55.0, 55.0], [-12.0, 165.0], [-55.0, 45.0]])
+)
+#: lever arm (m) turning rotation coordinates into lengths in the priors
+LEVER_M = 0.1
+
+
+@dataclass(frozen=True)
+class FrameData:
+    """One frame prepared for the solver.
+
+    points : (n, 3) subsampled data points (camera frame); depth_m, foreground : (H, W) or
+    None; nearest_fg : (2, h, w) row/column of the nearest foreground pixel in the crop
+    starting at ``crop_origin`` (row, col), or None.
+    """
+
+    points: np.ndarray
+    n_points_total: int
+    depth_m: np.ndarray | None
+    foreground: np.ndarray | None
+    nearest_fg: np.ndarray | None
+    crop_origin: tuple[int, int]
+
+
+def frame_data(
+    cloud, config: TrackConfig, rng: np.random.Generator, max_points: int | None = None
+) -> FrameData:
+    """Subsample the cloud and precompute the silhouette distance transform."""
+    pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    n_total = len(pts)
+    limit = config.max_data_points if max_points is None else max_points
+    if n_total > limit:
+        pts = pts[np.sort(rng.choice(n_total, size=limit, replace=False))]
+    depth = getattr(cloud, "depth_m", None)
+    fg = getattr(cloud, "foreground", None)
+    nearest = None
+    origin = (0, 0)
+    if depth is not None and fg is not None and np.any(fg):
+        fg = np.asarray(fg, bool)
+        rows = np.flatnonzero(fg.any(axis=1))
+        cols = np.flatnonzero(fg.any(axis=0))
+        m = 40
+        r0, r1 = max(rows[0] - m, 0), min(rows[-1] + m + 1, fg.shape[0])
+        c0, c1 = max(cols[0] - m, 0), min(cols[-1] + m + 1, fg.shape[1])
+        _, nearest = ndimage.distance_transform_edt(~fg[r0:r1, c0:c1], return_indices=True)
+        origin = (int(r0), int(c0))
+    return FrameData(pts, n_total, depth, fg, nearest, origin)
+
+
+def robust_weights(r: np.ndarray, kernel: str, scale: float) -> np.ndarray:
+    """IRLS weights of residual magnitudes r for the robust kernel."""
+    a = np.abs(r) / scale
+    if kernel == "huber":
+        return np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12))
+    if kernel == "cauchy":
+        return 1.0 / (1.0 + a * a)
+    if kernel == "tukey":
+        c = 3.0
+        return np.where(a < c, (1 - (a / c) ** 2) ** 2, 0.0)
+    return np.ones_like(a)
+
+
+@dataclass(frozen=True)
+class DataTerm:
+    """Data-to-model rows plus the fit statistics of the correspondences."""
+
+    A: np.ndarray
+    r: np.ndarray
+    w: np.ndarray
+    weight_sum: float
+    distances: np.ndarray  # (n,) distance of each data point to its match (inf: none)
+    segment: np.ndarray  # (n,) segment of the match (-1: none)
+
+
+def correspondences(
+    state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per data point: segment (-1 none), model point index, distance."""
+    n = len(points)
+    best_d = np.full(n, np.inf)
+    best_s = np.full(n, -1)
+    best_i = np.full(n, -1)
+    for k, si in enumerate(index.segments):
+        T = state.poses[k]
+        R, t = T[:3, :3], T[:3, 3]
+        local = (points - t) @ R
+        idx, d = si.nearest(local, config.max_correspondence_m)
+        ok = idx >= 0
+        if not ok.any():
+            continue
+        beyond = si.beyond_cuts(local)
+        ok &= ~beyond
+        # back-facing model points attract no data (camera at the origin)
+        xm = si.points[np.where(ok, idx, 0)] @ R.T + t
+        nw = si.normals[np.where(ok, idx, 0)] @ R.T
+        ok &= np.einsum("ij,ij->i", nw, xm) < 0.0
+        better = ok & (d < best_d)
+        best_d[better] = d[better]
+        best_s[better] = k
+        best_i[better] = idx[better]
+    return best_s, best_i, best_d
+
+
+def data_to_model(
+    state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
+) -> DataTerm:
+    """Rows of the data-to-model term (see module docstring)."""
+    seg, idx, dist = correspondences(state, index, points, config)
+    ok = seg >= 0
+    p = points[ok]
+    s = seg[ok]
+    i = idx[ok]
+    xm = np.empty_like(p)
+    nw = np.empty_like(p)
+    for k, si in enumerate(index.segments):
+        m = s == k
+        if m.any():
+            R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
+            xm[m] = si.points[i[m]] @ R.T + t
+            nw[m] = si.normals[i[m]] @ R.T
+    e = xm - p
+    J = point_jacobian(state, xm, s)  # (m, 3, 11)
+    counts = np.bincount(s, minlength=4).astype(float)
+    if config.weight_by_point_count and len(s):
+        active = max(int(np.count_nonzero(counts)), 1)
+        seg_w = len(s) / active / np.maximum(counts, 20.0)
+    else:
+        seg_w = np.ones(4)
+    rw = robust_weights(np.linalg.norm(e, axis=1), config.robust_kernel, config.robust_scale_m)
+    base = seg_w[s] * rw
+    alpha = config.point_to_plane_weight
+    A_pl = np.einsum("mj,mjk->mk", nw, J)
+    r_pl = np.einsum("mj,mj->m", nw, e)
+    rows_A = [A_pl]
+    rows_r = [r_pl]
+    rows_w = [alpha * base]
+    if alpha < 1.0:
+        rows_A.append(J.reshape(-1, 11))
+        rows_r.append(e.reshape(-1))
+        rows_w.append(np.repeat((1 - alpha) * base, 3))
+    return DataTerm(
+        A=np.concatenate(rows_A),
+        r=np.concatenate(rows_r),
+        w=np.concatenate(rows_w),
+        weight_sum=float(base.sum()),
+        distances=dist,
+        segment=seg,
+    )
+
+
+def model_to_data(
+    state: ChainState,
+    index: ModelIndex,
+    frame: FrameData,
+    intrinsics: CameraIntrinsics,
+    config: TrackConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Free-space and silhouette rows (unit weights; the caller scales them).
+
+    Returns (A, r, w, n_checked): n_checked model points were tested.
+    """
+    if frame.depth_m is None or frame.foreground is None:
+        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), 0
+    xs, segs = [], []
+    for k, si in enumerate(index.segments):
+        sel = index.sample_idx[k]
+        R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
+        x = si.points[sel] @ R.T + t
+        n = si.normals[sel] @ R.T
+        front = np.einsum("ij,ij->i", n, x) < -0.2 * np.linalg.norm(x, axis=1)
+        xs.append(x[front])
+        segs.append(np.full(int(front.sum()), k))
+    x = np.concatenate(xs)
+    s = np.concatenate(segs)
+    n_checked = len(x)
+    keep = x[:, 2] > 0.1
+    x, s = x[keep], s[keep]
+    if len(x) == 0:
+        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), n_checked
+    u, v = intrinsics.project(x)
+    ui = np.round(u).astype(int)
+    vi = np.round(v).astype(int)
+    H, W = frame.depth_m.shape
+    inside = (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
+    x, s, u, v, ui, vi = x[inside], s[inside], u[inside], v[inside], ui[inside], vi[inside]
+    d = frame.depth_m[vi, ui].astype(float)
+    fg = frame.foreground[vi, ui]
+    z = x[:, 2]
+    tau = config.free_space_margin_m
+    rows_A, rows_r = [], []
+    # (a) in front of the observed foreground surface: push back along the optical axis
+    front = fg & (d > 0) & (z < d - tau)
+    if front.any():
+        J = point_jacobian(state, x[front], s[front])
+        rows_A.append(J[:, 2, :])
+        rows_r.append(z[front] - (d[front] - tau))
+    # (b) over the background (observed depth behind the point): toward the silhouette
+    free = ~fg & (d > 0) & (d > z + tau)
+    if free.any() and frame.nearest_fg is not None:
+        r0, c0 = frame.crop_origin
+        h, w = frame.nearest_fg.shape[1:]
+        rr = vi[free] - r0
+        cc = ui[free] - c0
+        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        tr = np.where(ok, frame.nearest_fg[0, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 0)
+        tc = np.where(ok, frame.nearest_fg[1, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 0)
+        xf = x[free][ok]
+        zf = z[free][ok]
+        J = point_jacobian(state, xf, s[free][ok])
+        du = (u[free][ok] - (tc[ok] + c0)) * zf / intrinsics.fx
+        dv = (v[free][ok] - (tr[ok] + r0)) * zf / intrinsics.fy
+        gx = -xf[:, 0] / zf
+        gy = -xf[:, 1] / zf
+        Au = J[:, 0, :] + gx[:, None] * J[:, 2, :]
+        Av = J[:, 1, :] + gy[:, None] * J[:, 2, :]
+        rows_A += [Au, Av]
+        rows_r += [du, dv]
+    if not rows_A:
+        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), n_checked
+    A = np.concatenate(rows_A)
+    r = np.concatenate(rows_r)
+    w = robust_weights(r, config.robust_kernel, config.robust_scale_m)
+    return A, r, w, n_checked
+
+
+def prior_rows(
+    q: np.ndarray, q_pred: np.ndarray | None, config: TrackConfig, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Temporal prior (toward q_pred) and soft joint limits, weights relative to ``scale``."""
+    lever = np.array([1.0, 1, 1] + [LEVER_M] * 8)
+    rows_A, rows_r, rows_w = [], [], []
+    if q_pred is not None and config.temporal_prior_weight > 0:
+        e = increment_between(q_pred, q)
+        rows_A.append(np.diag(lever))
+        rows_r.append(lever * e)
+        rows_w.append(np.full(11, config.temporal_prior_weight * scale))
+    if config.joint_limit_weight > 0:
+        lo, hi = JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1]
+        qj = q[6:11]
+        over = np.where(qj > hi, qj - hi, np.where(qj < lo, qj - lo, 0.0))
+        hit = np.flatnonzero(over)
+        if len(hit):
+            A = np.zeros((len(hit), 11))
+            A[np.arange(len(hit)), 6 + hit] = LEVER_M
+            rows_A.append(A)
+            rows_r.append(LEVER_M * over[hit])
+            rows_w.append(np.full(len(hit), config.joint_limit_weight * scale))
+    if not rows_A:
+        return np.zeros((0, 11)), np.zeros(0), np.zeros(0)
+    return np.concatenate(rows_A), np.concatenate(rows_r), np.concatenate(rows_w)

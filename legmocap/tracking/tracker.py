@@ -1,0 +1,220 @@
+"""Frame-by-frame tracking: prediction, articulated fit, failure detection and recovery.
+
+``Tracker.step(cloud)`` fits one ProcessedCloud and returns a :class:`FrameFit`:
+
+* the first frame (or an optional initial q) is found by global registration
+  (``initialise.py``);
+* later frames start from a constant-velocity prediction of the last good frames, which is
+  also the temporal prior of the fit;
+* a fit whose inlier ratio falls below ``min_inlier_ratio`` or whose RMS residual exceeds
+  ``max_rmse_m`` has collapsed: it is re-initialised around the last good pose with a wider
+  search (and by global registration after ``reinit_after_failures`` consecutive failures);
+  a frame that still fails is marked ``failed`` with q NaN, never kept;
+* an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from legmocap.config import TrackConfig
+from legmocap.errors import TrackingError
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.models.articulated import N_COORDINATES, ArticulatedModel
+from legmocap.tracking.chain import apply_increment, increment_between
+from legmocap.tracking.closest import model_index
+from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
+from legmocap.tracking.lm import SolveResult, solve_lm
+from legmocap.tracking.terms import frame_data
+
+__all__ = ["FrameFit", "Tracker", "STATUSES"]
+
+log = logging.getLogger(__name__)
+
+STATUSES = ("tracked", "reinitialised", "failed", "no_data")
+#: fewest data points a frame needs to be fitted at all
+MIN_POINTS = 50
+#: longest gap (s) over which the constant-velocity prediction is extrapolated
+MAX_PREDICTION_GAP_S = 0.25
+
+
+@dataclass(frozen=True)
+class FrameFit:
+    """The fit of one frame.
+
+    q : (11,) coordinates (NaN unless tracked or reinitialised); status : one of STATUSES;
+    rmse_m, inlier_ratio : data-to-model fit; segment_rmse_m : (4,); segment_inliers : (4,)
+    int; time_s : the frame's time.
+    """
+
+    q: np.ndarray
+    status: str
+    converged: bool
+    iterations: int
+    rmse_m: float
+    inlier_ratio: float
+    segment_rmse_m: np.ndarray
+    segment_inliers: np.ndarray
+    time_s: float
+
+    @property
+    def tracked(self) -> bool:
+        return self.status in ("tracked", "reinitialised")
+
+
+class Tracker:
+    """Articulated ICP tracker of one trial (see module docstring).
+
+    Parameters
+    ----------
+    model : the subject's ArticulatedModel; config : TrackConfig; intrinsics : the depth
+    camera (to project model points for the visibility terms); initial_q : (11,) optional
+    first pose (tried first, kept when it fits).
+    """
+
+    def __init__(
+        self,
+        model: ArticulatedModel,
+        config: TrackConfig,
+        intrinsics: CameraIntrinsics,
+        initial_q: np.ndarray | None = None,
+    ) -> None:
+        if len(model.segments) != 4:
+            raise TrackingError(f"model {model.subject_id!r}: expected 4 segments, got {len(model.segments)}")
+        if initial_q is not None:
+            initial_q = np.asarray(initial_q, float)
+            if initial_q.shape != (N_COORDINATES,) or not np.all(np.isfinite(initial_q)):
+                raise TrackingError(f"initial pose must be {N_COORDINATES} finite numbers")
+        self.model = model
+        self.config = config
+        self.intrinsics = intrinsics
+        self.initial_q = initial_q
+        self.index = model_index(
+            model,
+            method=config.closest_points,
+            cell_m=config.grid_cell_m,
+            margin_m=config.max_correspondence_m,
+            model_samples=config.model_samples,
+        )
+        self._rng = np.random.default_rng(0)
+        self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
+        self._failures = 0
+        self._initialised = False
+
+    # -- prediction -------------------------------------------------------------------
+    def predict(self, time_s: float) -> tuple[np.ndarray | None, bool]:
+        """(predicted q or None, whether it may serve as the temporal prior)."""
+        if not self._good:
+            return None, False
+        t1, q1 = self._good[-1]
+        if len(self._good) >= 2:
+            t0, q0 = self._good[-2]
+            gap = time_s - t1
+            if 0 < gap <= MAX_PREDICTION_GAP_S and t1 - t0 > 0 and t1 - t0 <= MAX_PREDICTION_GAP_S:
+                v = increment_between(q0, q1) * (gap / (t1 - t0))
+                return apply_increment(q1, v), True
+        return q1.copy(), time_s - t1 <= MAX_PREDICTION_GAP_S
+
+    def _ok(self, res: SolveResult) -> bool:
+        s = res.stats
+        return bool(
+            np.all(np.isfinite(res.q))
+            and s.inlier_ratio >= self.config.min_inlier_ratio
+            and s.rmse_m <= self.config.max_rmse_m
+        )
+
+    def _solve(self, frame, q0, q_pred) -> SolveResult:
+        if self.config.solver == "complex":
+            from legmocap.tracking.complex import solve_complex
+
+            return solve_complex(self.model, self.index, frame, q0, self.config, self.intrinsics)
+        return solve_lm(self.model, self.index, frame, q0, self.config, self.intrinsics, q_pred)
+
+    # -- one frame ----------------------------------------------------------------------
+    def step(self, cloud) -> FrameFit:
+        """Fit one ProcessedCloud (points_m, depth_m, foreground, time_s)."""
+        time_s = float(cloud.time_s)
+        pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
+        if len(pts) < MIN_POINTS:
+            return self._empty(time_s, "no_data")
+        frame = frame_data(cloud, self.config, self._rng)
+        status = "tracked"
+        if not self._initialised:
+            res = initialise(self.model, self.index, frame, self.config, self.intrinsics,
+                             self.initial_q)  # fmt: skip
+            self._initialised = True
+        else:
+            q_pred, use_prior = self.predict(time_s)
+            res = self._solve(frame, q_pred, q_pred if use_prior else None)
+            if not self._ok(res):
+                status = "reinitialised"
+                res = self._recover(frame, q_pred)
+        if not self._ok(res):
+            self._failures += 1
+            log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
+                      res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
+            return self._fit(res, "failed", time_s, keep_q=False)
+        self._failures = 0
+        if status == "reinitialised" and not self._good:
+            status = "tracked"
+        if self._good:
+            res = SolveResult(
+                q=np.concatenate([res.q[:3], _continuous(res.q[3:6], self._good[-1][1][3:6]),
+                                  res.q[6:]]),  # fmt: skip
+                converged=res.converged,
+                iterations=res.iterations,
+                stats=res.stats,
+            )
+        self._good = (self._good + [(time_s, res.q.copy())])[-3:]
+        return self._fit(res, status, time_s, keep_q=True)
+
+    def _recover(self, frame, q_pred) -> SolveResult:
+        cfg = self.config
+        results = []
+        if self._good and self._failures < cfg.reinit_after_failures:
+            for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
+                results.append(
+                    solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
+                             max_iterations=max(cfg.max_iterations, 20))  # fmt: skip
+                )
+            best = best_of(results)
+            if self._ok(best):
+                return best
+        results.append(initialise(self.model, self.index, frame, cfg, self.intrinsics))
+        return best_of(results)
+
+    def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool) -> FrameFit:
+        s = res.stats
+        return FrameFit(
+            q=res.q.copy() if keep_q else np.full(N_COORDINATES, np.nan),
+            status=status,
+            converged=bool(res.converged),
+            iterations=int(res.iterations),
+            rmse_m=float(s.rmse_m),
+            inlier_ratio=float(s.inlier_ratio),
+            segment_rmse_m=np.asarray(s.segment_rmse_m, float),
+            segment_inliers=np.asarray(s.segment_inliers, int),
+            time_s=time_s,
+        )
+
+    def _empty(self, time_s: float, status: str) -> FrameFit:
+        return FrameFit(
+            q=np.full(N_COORDINATES, np.nan),
+            status=status,
+            converged=False,
+            iterations=0,
+            rmse_m=float("nan"),
+            inlier_ratio=0.0,
+            segment_rmse_m=np.full(4, np.nan),
+            segment_inliers=np.zeros(4, int),
+            time_s=time_s,
+        )
+
+
+def _continuous(rotvec: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    from legmocap.tracking.chain import continuous_rotvec
+
+    return continuous_rotvec(rotvec, previous)
