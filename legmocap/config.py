@@ -86,6 +86,12 @@ class ModelConfig:
         ge=0,
         lt=90,
     )
+    limb_radius_factor: float = _opt(
+        1.25,
+        "thigh/shank points farther from the bone line than this times the limb's local median"
+        " radius are dropped (a hand on the thigh); 0 keeps all",
+        ge=0,
+    )
     min_landmark_separation_m: float = _opt(
         0.005, "two landmarks closer than this are reported as duplicates", ge=0
     )
@@ -169,10 +175,10 @@ class TrackConfig:
         "huber", "robust kernel of the residuals", choices=("none", "huber", "cauchy", "tukey")
     )
     robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
-    point_to_plane_weight: float = _opt(0.5, "share of point-to-plane in the residual", ge=0, le=1)
+    point_to_plane_weight: float = _opt(0.9, "share of point-to-plane in the residual", ge=0, le=1)
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
-    temporal_prior_weight: float = _opt(0.05, "pull toward the predicted pose", ge=0)
+    temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
     joint_limit_weight: float = _opt(10.0, "soft joint-limit penalty", ge=0)
     min_inlier_ratio: float = _opt(0.5, "a frame below this inlier ratio has failed", ge=0, le=1)
     max_rmse_m: float = _opt(0.015, "a frame above this RMS residual has failed", gt=0)

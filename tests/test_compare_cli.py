@@ -86,7 +86,7 @@ def write_result(path: Path, trials: dict[str, tuple[np.ndarray, np.ndarray]], s
         floor_plane=np.array([0.0, -1.0, 0.0, 0.9]),
         trials=out,
         config=config_to_dict(Config()),
-        provenance={"session": session, "model": "model.h5", "legmocap_version": "test"},
+        provenance={"session_path": session, "model": "model.h5", "legmocap_version": "test"},
         subject_id="S01",
         body_mass_kg=70.0,
     )
@@ -216,7 +216,7 @@ def test_bad_references_give_one_line_errors(files, tmp_path: Path) -> None:
 
 def test_compare_as_a_real_subprocess(files) -> None:
     p = subprocess.run(
-        [sys.executable, "-m", "legmocap", "compare", str(files["result"]), "-r",
+        [str(Path(sys.executable).with_name("legmocap")), "compare", str(files["result"]), "-r",
          str(files["dir"] / "nope.trc")],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip

@@ -301,3 +301,29 @@ def test_anymocap_export_round_trip(tmp_path: Path) -> None:
     path = tmp_path / "trial-euler-right_leg_tlem.txt"
     write_anymocap_angles(path, t, ammr_right_leg_angles(np.radians(ang), np.zeros(len(t))))
     _check(read_reference(path), ang, atol=1e-9)
+
+
+def test_legmocap_mot_exports_name_their_model(tmp_path: Path) -> None:
+    from legmocap.formats.mot import write_mot
+
+    t, ang = known_angles(10)
+    labels = ["hip_flexion_r", "knee_angle_r"]
+    # a knee that barely moves and hyperextends: the sign alone would guess wrong
+    vals = np.column_stack([ang[:, 0], -2.0 + 0 * t])
+    p = tmp_path / "still.mot"
+    write_mot(p, t, labels, vals, name="still (legmocap, model.osim coordinates)")
+    ref = read_reference(p)
+    assert ref.kind == "opensim:legmocap"
+    np.testing.assert_allclose(ref.angles_deg["knee_flexion"], -2.0)
+    write_mot(p, t, labels, -vals, name="still (legmocap, gait2392 coordinates)")
+    assert read_reference(p).kind == "opensim:gait2392"
+
+
+def test_simulation_truth_npz(tmp_path: Path, shared: Path) -> None:
+    ref = read_reference(shared / "data/truth/sample.npz")
+    assert ref.kind == "truth" and set(ref.angles_deg) == set(ANGLES)
+    assert ref.angles_deg["knee_flexion"].max() > 45
+    bad = tmp_path / "x.npz"
+    np.savez(bad, times=np.arange(3.0))
+    with pytest.raises(AnalysisError, match="not a legmocap truth file"):
+        read_reference(bad)

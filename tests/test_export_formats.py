@@ -15,6 +15,17 @@ from legmocap.formats.trc import TRC_KEYS, read_trc, write_trc
 NAMES = ("RASI", "LASI", "RHJC")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _no_opensim_log():
+    """OpenSim would write opensim.log into the current folder."""
+    try:
+        import opensim
+    except ImportError:  # pragma: no cover
+        return
+    opensim.Logger.removeFileSink()
+    opensim.Logger.setLevelString("error")
+
+
 def _markers(rng, n=5):
     return rng.normal(0.0, 0.5, (n, len(NAMES), 3))
 
@@ -169,3 +180,28 @@ def test_angles_csv_omits_untracked_rows(tmp_path, rng):
     np.testing.assert_allclose(t, times[[0, 2, 3, 4]], atol=1e-6)
     np.testing.assert_allclose(cols["knee_flexion"], angles[[0, 2, 3, 4], 3], atol=1e-6)
     assert "nan" not in path.read_text().lower()
+
+
+def test_trc_and_angles_csv_score_against_the_shared_truth(shared, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    truth = np.load(shared / "data/truth/sample.npz")
+    names = [str(n) for n in truth["names"]] + [str(n) for n in truth["jc_names"]]
+    xyz = np.concatenate([truth["landmarks"], truth["joint_centres"]], axis=1)
+    keep = np.ones(len(truth["times"]), bool)
+    keep[[3, 4, 5]] = False  # frames left out, as untracked frames are
+    trc, csv = tmp_path / "s.trc", tmp_path / "s_angles.csv"
+    write_trc(trc, truth["times"][keep], names, xyz[keep],
+              frame_numbers=np.flatnonzero(keep) + 1)  # fmt: skip
+    write_angles_csv(csv, truth["times"][keep], truth["angles"][keep])
+    out = subprocess.run(
+        [sys.executable, str(shared / "data/score.py"), str(shared / "data/truth/sample.npz"),
+         str(trc), "--angles", str(csv)],
+        capture_output=True, text=True, timeout=60, check=True,
+    )  # fmt: skip
+    res = json.loads(out.stdout)
+    assert res["rmse_mm"] < 1e-3 and res["markers_missing"] == []
+    assert res["matched_frames"] == keep.sum()
+    assert all(v["rms"] < 1e-4 for v in res["angle_file"].values())

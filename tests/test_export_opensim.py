@@ -6,8 +6,8 @@ import re
 
 import numpy as np
 import pytest
-
 from _export_fixtures import make_result, with_lab_frame
+
 from legmocap.formats.angles_csv import read_angles_csv
 from legmocap.formats.mot import read_storage
 from legmocap.formats.osim import COORDINATES
@@ -118,7 +118,7 @@ def test_opensim_ik_on_the_trc_matches_the_mot(exported, monkeypatch):
     np.testing.assert_allclose(ik.times_s, ref.times_s, atol=1e-5)
     for name in COORDINATES:
         err = np.abs(ik.column(name) - ref.column(name)).max()
-        if name.startswith("pelvis_t"):
+        if name in ("pelvis_tx", "pelvis_ty", "pelvis_tz"):
             assert err <= 1e-3, name
         else:
             assert err <= 0.5, name
@@ -170,3 +170,83 @@ def test_given_lab_frame_is_used(tmp_path):
     summary = export(with_lab_frame(result, T), tmp_path, only="trc")
     np.testing.assert_allclose(summary.trials[0].T_lab_camera, T)
     assert [p.name for p in summary.paths] == ["export.json", "walk.trc"]
+
+
+def test_model_structure_masses_meshes_and_signs(exported):
+    out, summary, result = exported
+    model = osim.Model(str(out / "model.osim"))
+    state = model.initSystem()
+    coords = model.getCoordinateSet()
+    assert [coords.get(i).getName() for i in range(coords.getSize())] == list(COORDINATES)
+    joints = model.getJointSet()
+    kinds = {joints.get(i).getName(): joints.get(i).getConcreteClassName()
+             for i in range(joints.getSize())}  # fmt: skip
+    assert kinds == {"ground_pelvis": "CustomJoint", "hip_r": "CustomJoint",
+                     "knee_r": "PinJoint", "ankle_r": "PinJoint"}  # fmt: skip
+    bodies = model.getBodySet()
+    total = sum(bodies.get(i).getMass() for i in range(bodies.getSize()))
+    assert total == pytest.approx((0.1117 + 0.1416 + 0.0433 + 0.0137) * 70.0)
+    assert summary.body_mass_source == "session"
+    for i in range(bodies.getSize()):
+        b = bodies.get(i)
+        mesh = osim.PolygonalMesh()
+        mesh.loadFile(str(out / "Geometry" / f"legmocap_{b.getName()}.obj"))
+        assert mesh.getNumFaces() > 100
+    # knee_angle_r > 0 is flexion: the ankle moves posterior (-X) of the knee in the femur
+    for name in COORDINATES:
+        coords.get(name).setValue(state, 0.0, False)
+    femur, ankle = bodies.get("femur_r"), joints.get("ankle_r").getChildFrame()
+
+    def ankle_x(knee_rad):
+        coords.get("knee_angle_r").setValue(state, knee_rad, False)
+        model.realizePosition(state)
+        return _vec(ankle.findStationLocationInAnotherFrame(state, osim.Vec3(0), femur))[0]
+
+    assert ankle_x(0.5) < ankle_x(0.0) - 0.1
+    coords.get("knee_angle_r").setValue(state, 0.0, False)
+    coords.get("ankle_angle_r").setValue(state, 0.3, False)  # dorsiflexion: toes up
+    model.realizePosition(state)
+    toe = _vec(model.getMarkerSet().get("RMT1").getLocationInGround(state))
+    coords.get("ankle_angle_r").setValue(state, 0.0, False)
+    model.realizePosition(state)
+    assert toe[1] > _vec(model.getMarkerSet().get("RMT1").getLocationInGround(state))[1]
+
+
+def test_round_trip_with_a_model_built_from_the_sample_scan(shared, tmp_path, monkeypatch):
+    """The same checks on a model from the real builder (shared sample subject scan)."""
+    from _export_fixtures import Result, make_trial
+
+    from legmocap.formats.model_file import read_model
+    from legmocap.geometry.camera import KINECT_V2_DEPTH
+    from legmocap.pipeline.model_build import build_model_file
+
+    subject = shared / "data/sample/subject"
+    model = read_model(build_model_file([subject / "scan.ply"], [subject / "landmarks.csv"],
+                                        tmp_path / "model.h5"))  # fmt: skip
+    trial = make_trial(model, "scan", n_frames=30, untracked=(7,))
+    up = model.segments[0].T_scan_segment[:3, 1]  # the scan's pelvis Y: up
+    floor = np.r_[up, -up @ (model.segments[0].T_scan_segment[:3, 3] - 0.95 * up)]
+    result = Result(model=model, intrinsics=KINECT_V2_DEPTH, floor_plane=floor,
+                    trials={"scan": trial}, body_mass_kg=80.0)  # fmt: skip
+    out = tmp_path / "out"
+    export(result, out, only="trc,osim,mot,ik")
+    osim_model = osim.Model(str(out / "model.osim"))
+    state = osim_model.initSystem()
+    trc = read_trc(out / "scan.trc")
+    names, rows = _storage_rows(osim_model, out / "scan.mot")
+    worst = 0.0
+    for i, (_, values) in enumerate(rows):
+        for name, v in zip(names, values, strict=True):
+            osim_model.getCoordinateSet().get(name).setValue(state, v, False)
+        osim_model.realizePosition(state)
+        for k, m in enumerate(trc.marker_names):
+            p = _vec(osim_model.getMarkerSet().get(m).getLocationInGround(state))
+            worst = max(worst, np.linalg.norm(p - trc.positions_m[i, k]))
+    assert worst <= 1e-3
+    monkeypatch.chdir(out)
+    assert osim.InverseKinematicsTool("scan_ik_setup.xml").run()
+    ik, ref = read_storage(out / "scan_ik.mot"), read_storage(out / "scan.mot")
+    for name in COORDINATES:
+        limit = 1e-3 if name in ("pelvis_tx", "pelvis_ty", "pelvis_tz") else 0.5
+        err = np.abs(ik.column(name) - ref.column(name)).max()
+        assert err <= limit, name

@@ -22,6 +22,7 @@ from legmocap.formats.session import (
     append_to_session,
     create_session,
     open_session,
+    recover_session,
 )
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.sensor import DepthFrame, SensorInfo
@@ -175,8 +176,13 @@ def test_append_never_touches_existing_recordings(tmp_path):
         with pytest.raises(RuntimeError), s.add_recording("stopped") as rec:
             rec.append(_frames(1)[0])
             raise RuntimeError("sensor unplugged")
+        with pytest.raises(KeyboardInterrupt), s.add_recording("ctrl_c") as rec:
+            rec.append(_frames(1)[0])
+            raise KeyboardInterrupt
     with open_session(path) as s:
-        assert set(s.recordings) == {"background", "walk", "run", "stopped"}
+        assert set(s.recordings) == {"background", "walk", "run", "stopped", "ctrl_c"}
+        assert s.recordings["ctrl_c"].complete
+        assert s.recordings["ctrl_c"].attrs["stopped_by"] == "interrupt"
         for name, (depth, times, attrs) in before.items():
             r = s.recordings[name]
             np.testing.assert_array_equal(r.read_depth(), depth)
@@ -257,20 +263,29 @@ WRITER = textwrap.dedent(
                 print(i, time.monotonic(), flush=True)
                 i += 1
                 time.sleep(0.01)
+                if sys.argv[2] == "stall" and i == 60:
+                    print("stall", time.monotonic(), flush=True)
+                    time.sleep(60)  # the source stops delivering; the writer just waits
     """
 )
 
 
-def test_sigkill_mid_write_leaves_earlier_frames_readable(tmp_path):
+@pytest.mark.parametrize("mode", ["streaming", "stall"])
+def test_sigkill_mid_write_leaves_earlier_frames_readable(tmp_path, mode):
+    """Kill a real writer process with SIGKILL while it streams (or while its source has
+    stalled after 60 frames): every frame written more than a second before is readable."""
     path = tmp_path / "crash.h5"
     proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", WRITER, str(path), mode], stdout=subprocess.PIPE, text=True
     )
     written: list[tuple[int, float]] = []
     try:
         start = None
         for line in proc.stdout:
             i, t = line.split()
+            if i == "stall":
+                time.sleep(1.1)
+                break
             written.append((int(i), float(t)))
             start = start or float(t)
             if float(t) - start > 1.6:
@@ -288,7 +303,10 @@ def test_sigkill_mid_write_leaves_earlier_frames_readable(tmp_path):
         assert any("not closed cleanly" in w for w in s.warnings)
         assert s.subject_id == "crash" and s.background.complete and s.background.verify()
         trial = s.trials["trial"]
+        n = trial.n_frames
         assert not trial.complete
+        if mode == "stall":
+            assert n == must_have == 60
         assert must_have <= trial.n_frames <= len(written) + 1
         for i in range(trial.n_frames):
             assert np.all(trial.depth(i) == i)
@@ -299,3 +317,12 @@ def test_sigkill_mid_write_leaves_earlier_frames_readable(tmp_path):
 
     text = describe_file(path)
     assert "INCOMPLETE" in text and "not closed cleanly" in text
+    # a clean copy that can be appended to, with the same frames
+    fixed = recover_session(path, tmp_path / "fixed.h5")
+    with open_session(fixed) as s:
+        assert s.closed_cleanly and s.background.verify()
+        trial = s.trials["trial"]
+        assert not trial.complete and trial.n_frames == n and "recovered_utc" in trial.attrs
+        assert np.all(trial.depth(n - 1) == n - 1)
+    with append_to_session(fixed) as s, s.add_recording("again") as rec:
+        rec.append(DepthFrame(np.zeros((48, 64), np.uint16), 0.0, 0))

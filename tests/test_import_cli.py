@@ -227,3 +227,24 @@ def test_rate_from_timestamps(tmp_path, fps):
     assert _run("import", _folder(tmp_path / "r", n=6, fps=fps), "-o", out).exit_code == 0
     result = _run("info", out)
     assert f"r: 6 frames, {fps:g} Hz" in result.output
+
+
+def test_import_point_cloud_mat(tmp_path):
+    d = np.random.default_rng(5).integers(800, 4000, (3, 10, 20), dtype=np.uint16)
+    rays = K.pixel_rays()
+    z = d / 1000.0
+    cloud = np.stack([rays[..., 0] * z, rays[..., 1] * z, z], axis=-1)  # (T, H, W, 3)
+    intr = {"fx": 15.0, "fy": 16.0, "cx": 9.5, "cy": 4.5, "width": 20, "height": 10,
+            "distortion": np.array(K.distortion)}  # fmt: skip
+    thesis = np.moveaxis(cloud, 0, -1).transpose(1, 0, 2, 3)  # W x H x 3 x T
+    scipy.io.savemat(tmp_path / "flex.mat", {"ptCloud": thesis, "intrinsics": intr, "fps": 30})
+    result = _run("info", tmp_path / "flex.mat")
+    assert (
+        "point-cloud variable 'ptcloud'" in result.output and "3 frames, 30.00 Hz" in result.output
+    )
+    out = tmp_path / "s.h5"
+    result = _run("import", tmp_path / "flex.mat", "-o", out, "--body-mass", "80")
+    assert result.exit_code == 0, result.output
+    with open_session(out) as s:
+        np.testing.assert_array_equal(s.trials["flex"].read_depth(), d)
+        assert s.intrinsics == K and s.body_mass_kg == 80.0

@@ -39,7 +39,7 @@ def test_lut_matches_the_companding_law():
     lut = lut11to16()
     assert lut[0] == 0 and lut[1024] == 32767
     assert lut[255] == 255 and lut[256] == 256 and lut[257] == 258
-    assert lut[1023] == 16383 - 2**6 + 1 + 63 - 64 + 1 or lut[1023] > 16000
+    assert lut[1023] == 256 + 128 * (2 + 4 + 8 + 16 + 32) + 127 * 64
     np.testing.assert_array_equal(lut[1025:], -lut[1:1024])
     assert np.all(np.diff(lut[:1024].astype(int)) > 0)
 
@@ -71,32 +71,34 @@ def test_xz_tables_follow_the_pinhole(cam):
     # libfreenect2's orientation is mirrored: its column c is our column 511 - c
     rays = cam.pixel_rays()
     np.testing.assert_allclose(x_table[:, ::-1] / 8192.0, -rays[..., 0], atol=2e-6)
-    np.testing.assert_allclose(z_table[:, ::-1],
-                               2083.333 / np.sqrt(1 + (rays**2).sum(-1)), rtol=1e-5)
+    np.testing.assert_allclose(
+        z_table[:, ::-1], 2083.333 / np.sqrt(1 + (rays**2).sum(-1)), rtol=1e-5
+    )
     xp, zp = xz_tables(PARAMS, rows="processing")
     np.testing.assert_array_equal(zp, z_table[::-1])
     xu, yu = undistort(PARAMS, np.array([0.3]), np.array([-0.2]))
     assert np.isfinite(xu).all()
 
 
-@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize("distance_mm", [600.0, 1200.0, 2500.0, 3600.0, 4400.0])
-def test_flat_walls(decoders, cam, p0, backend, distance_mm):
+def test_flat_walls(decoders, cam, p0, distance_mm):
     truth = S.plane_depth(cam, [0.0, 0.0, 1.0], distance_mm)
     raw = S.encode_raw_frame(truth, PARAMS, p0)
-    depth, ir = decoders[backend].decode(raw)
-    valid = depth > 0
-    assert valid.mean() > 0.99
-    err = np.abs(depth - truth)[valid]
-    assert np.median(err) < 1.0
-    assert np.percentile(err, 99) < 2.0
-    assert np.median(ir[valid]) == pytest.approx(300 * 16 * 4 / 3, rel=0.35)
+    for backend in ("numpy", "numba"):
+        depth, ir = decoders[backend].decode(raw)
+        valid = depth > 0
+        assert valid.mean() > 0.99
+        err = np.abs(depth - truth)[valid]
+        assert np.median(err) < 1.0
+        assert np.percentile(err, 99) < 2.0
+        assert np.median(ir[valid]) == pytest.approx(300 * 16 * 4 / 3, rel=0.35)
 
 
 def test_tilted_wall_with_noise(decoders, cam, p0):
     truth = S.plane_depth(cam, [0.3, -0.2, 1.0], 2000.0)
-    raw = S.encode_raw_frame(truth, PARAMS, p0, noise_counts=6.0, amplitude=400.0,
-                             rng=np.random.default_rng(1))
+    raw = S.encode_raw_frame(
+        truth, PARAMS, p0, noise_counts=6.0, amplitude=400.0, rng=np.random.default_rng(1)
+    )
     depth, _ = decoders["numba"].decode(raw)
     valid = (depth > 0) & (truth > 500) & (truth < 4500)
     assert valid.sum() / ((truth > 500) & (truth < 4500)).sum() > 0.95
@@ -121,10 +123,12 @@ def test_sphere_and_step_edge(decoders, cam, p0):
 
 
 def test_numba_equals_numpy(decoders, cam, p0):
-    truth = np.where(S.sphere_depth(cam, [0, 0, 1200.0], 200.0) > 0,
-                     S.sphere_depth(cam, [0, 0, 1200.0], 200.0), 2600.0)
-    raw = S.encode_raw_frame(truth, PARAMS, p0, noise_counts=10.0,
-                             rng=np.random.default_rng(2))
+    truth = np.where(
+        S.sphere_depth(cam, [0, 0, 1200.0], 200.0) > 0,
+        S.sphere_depth(cam, [0, 0, 1200.0], 200.0),
+        2600.0,
+    )
+    raw = S.encode_raw_frame(truth, PARAMS, p0, noise_counts=10.0, rng=np.random.default_rng(2))
     d1, i1 = decoders["numpy"].decode(raw)
     d2, i2 = decoders["numba"].decode(raw)
     assert ((d1 > 0) != (d2 > 0)).sum() < 20
@@ -157,16 +161,22 @@ def test_filters_off_and_mirror_and_processing_rows(cam, p0):
         DecoderParams(table_rows="processing"),
         DecoderParams(mirror=True),
     ):
-        raw = S.encode_raw_frame(truth[:, ::-1] if params.mirror else truth, PARAMS, p0,
-                                 mirror=params.mirror, table_rows=params.table_rows)
+        raw = S.encode_raw_frame(
+            truth[:, ::-1] if params.mirror else truth,
+            PARAMS,
+            p0,
+            mirror=params.mirror,
+            table_rows=params.table_rows,
+        )
         depth, _ = DepthDecoder(PARAMS, p0, params, backend="numba").decode(raw)
         if params.mirror:
             depth = depth[:, ::-1]
         valid = depth > 0
         assert np.median(np.abs(depth - truth)[valid]) < 1.0
     # the wrong orientation is visible: up to ~2 % at the top and bottom rows
-    raw = S.encode_raw_frame(S.plane_depth(cam, [0, 0, 1], 4000.0), PARAMS, p0,
-                             table_rows="processing")
+    raw = S.encode_raw_frame(
+        S.plane_depth(cam, [0, 0, 1], 4000.0), PARAMS, p0, table_rows="processing"
+    )
     depth, _ = DepthDecoder(PARAMS, p0, backend="numba").decode(raw)
     rows = np.nanmedian(np.where(depth > 0, depth, np.nan), axis=1)
     assert np.nanmax(np.abs(rows - 4000.0)) > 20.0

@@ -21,7 +21,7 @@ def words(data: bytes) -> tuple[int, ...]:
 def test_command_layout_matches_command_h():
     # magic, sequence, max_response_length, command, reserved0, params (command.h:61-152)
     assert P.read_firmware_versions(0).to_bytes() == bytes.fromhex(
-        "09200206" "00000000" "00020000" "02000000" "00000000"
+        "0920020600000000000200000200000000000000"
     )
     assert len(P.init_streams(3).to_bytes()) == 20
     assert words(P.read_serial(5).to_bytes()) == (0x06022009, 5, 0x80, 0x22, 0, 1)
@@ -121,8 +121,20 @@ def test_depth_params_values_printed_in_issues():
     # "fx 365.861, fy 365.861, cx 254.502, cy 205.253 / k1 0.0964056, k2 -0.275756,
     # p1 0, p2 0, k3 0.0921489" (libfreenect2 issue #248), packed in response.h order
     # fx, fy, unknown0, cx, cy, k1, k2, p1, p2, k3, unknown1[13]
-    raw = struct.pack("<23f", 365.861, 365.861, 0, 254.502, 205.253, 0.0964056, -0.275756,
-                      0, 0, 0.0921489, *([0.0] * 13))
+    raw = struct.pack(
+        "<23f",
+        365.861,
+        365.861,
+        0,
+        254.502,
+        205.253,
+        0.0964056,
+        -0.275756,
+        0,
+        0,
+        0.0921489,
+        *([0.0] * 13),
+    )
     p = P.parse_depth_params(raw)
     assert p.fx == pytest.approx(365.861) and p.cy == pytest.approx(205.253)
     assert p.k2 == pytest.approx(-0.275756) and p.k3 == pytest.approx(0.0921489)

@@ -29,8 +29,9 @@ def subimage_packets(data: bytes, seq: int, sub: int, ts: int) -> list[bytes]:
 
 
 def stream(frames: dict[int, bytes], ts0: int = 5000) -> list[list[list[bytes]]]:
-    return [[subimage_packets(d, s, k, ts0 + 267 * s + k) for k in range(10)]
-            for s, d in frames.items()]
+    return [
+        [subimage_packets(d, s, k, ts0 + 267 * s + k) for k in range(10)] for s, d in frames.items()
+    ]
 
 
 def run(packets) -> tuple[list, DepthStreamAssembler]:

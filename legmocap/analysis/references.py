@@ -58,6 +58,7 @@ __all__ = [
     "read_reference",
     "angles_from_markers",
     "angles_from_opensim",
+    "detect_opensim_model",
 ]
 
 log = logging.getLogger(__name__)
@@ -245,8 +246,17 @@ def _coordinate_name(label: str) -> str | None:
     return None  # speeds, activations ...
 
 
-def detect_opensim_model(columns: Mapping[str, np.ndarray]) -> str:
-    """gait2392, rajagopal or legmocap, from the columns (see the module docstring)."""
+def detect_opensim_model(columns: Mapping[str, np.ndarray], header_name: str = "") -> str:
+    """gait2392, rajagopal or legmocap, from the columns (see the module docstring).
+
+    header_name : the file's first header line; legmocap's exports name their coordinates
+    there ("(legmocap, gait2392 coordinates)" or "(legmocap, model.osim coordinates)").
+    """
+    name = header_name.lower()
+    if "legmocap" in name and "gait2392" in name:
+        return "gait2392"
+    if "legmocap" in name and "model.osim" in name:
+        return "legmocap"
     if "knee_angle_r_beta" in columns:
         return "rajagopal"
     if "knee_adduction_r" in columns or "knee_rotation_r" in columns:
@@ -259,11 +269,15 @@ def detect_opensim_model(columns: Mapping[str, np.ndarray]) -> str:
 
 
 def angles_from_opensim(
-    columns: Mapping[str, np.ndarray], mapping: ReferenceMapping | None = None, *, source: str = ""
+    columns: Mapping[str, np.ndarray],
+    mapping: ReferenceMapping | None = None,
+    *,
+    source: str = "",
+    header_name: str = "",
 ) -> tuple[dict[str, np.ndarray], str]:
     """legmocap angles (degrees) from OpenSim coordinates (degrees), and the model used."""
     mapping = mapping or ReferenceMapping()
-    model = mapping.opensim_model or detect_opensim_model(columns)
+    model = mapping.opensim_model or detect_opensim_model(columns, header_name)
     table = {**OPENSIM_MODELS[model], **mapping.angles}
     out = {}
     for angle, (col, sign) in table.items():
@@ -288,7 +302,7 @@ def _read_opensim(path: Path, mapping: ReferenceMapping) -> ReferenceKinematics:
         name = _coordinate_name(label)
         if name is not None and name not in cols:
             cols[name] = st.degrees(label)
-    angles, model = angles_from_opensim(cols, mapping, source=str(path))
+    angles, model = angles_from_opensim(cols, mapping, source=str(path), header_name=st.name)
     knee = OPENSIM_MODELS[model]["knee_flexion"]
     knee_txt = f"knee flexion = {'-' if knee[1] < 0 else ''}{knee[0]}"
     if "knee_flexion" in mapping.angles:
@@ -449,6 +463,41 @@ def _read_c3d(path: Path, mapping: ReferenceMapping) -> ReferenceKinematics:
     return _markers_reference(path, "c3d", d.times_s, d.marker_names, d.positions_m, mapping)
 
 
+# ----------------------------------------------------------------------------- truth
+def _read_truth_npz(path: Path, mapping: ReferenceMapping) -> ReferenceKinematics:
+    """Ground truth of a simulated trial (``legmocap.formats.sim_truth``, or the shared
+    sample's ``truth/sample.npz``): ``times`` (T,) s, ``angles`` (T, 5) deg, ``angle_names``."""
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            missing = [k for k in ("times", "angles", "angle_names") if k not in d.files]
+            if missing:
+                raise AnalysisError(
+                    f"{path}: not a legmocap truth file (no {', '.join(missing)}; "
+                    f"it has {', '.join(d.files)})"
+                )
+            times = np.asarray(d["times"], float)
+            values = np.asarray(d["angles"], float)
+            names = [str(x) for x in d["angle_names"]]
+    except (OSError, ValueError) as exc:
+        raise FormatError(f"{path}: cannot read .npz ({exc})") from None
+    if values.shape != (len(times), len(names)):
+        raise FormatError(f"{path}: angles {values.shape} do not match {len(times)} times")
+    cols = {n: values[:, i] for i, n in enumerate(names)}
+    angles = {n: v for n, v in cols.items() if n in ANGLES}
+    for angle, (col, sign) in mapping.angles.items():
+        if col in cols:
+            angles[angle] = sign * cols[col]
+    if not angles:
+        raise AnalysisError(f"{path}: no angle of {', '.join(ANGLES)} in {', '.join(names)}")
+    return ReferenceKinematics(
+        times_s=times,
+        angles_deg=angles,
+        source=path,
+        kind="truth",
+        description=f"{path.name}: simulation ground truth (angles from the true landmarks)",
+    )
+
+
 # ----------------------------------------------------------------------------- entry
 def read_reference(
     path: str | Path, mapping: ReferenceMapping | str | Path | None = None
@@ -456,7 +505,8 @@ def read_reference(
     """Read reference kinematics as legmocap angles in degrees.
 
     path : ``.mot``/``.sto`` (OpenSim), ``.csv`` (legmocap angles, or AnyMoCap when its
-    header names AnyBody DOFs), ``.txt`` (AnyMoCap), ``.trc`` or ``.c3d`` (markers).
+    header names AnyBody DOFs), ``.txt`` (AnyMoCap), ``.trc`` or ``.c3d`` (markers),
+    ``.npz`` (a simulation's ground truth).
     mapping : a :class:`ReferenceMapping` or a mapping file path.
     """
     path = Path(path)
@@ -473,6 +523,8 @@ def read_reference(
         ref = _read_trc(path, mapping)
     elif suffix == ".c3d":
         ref = _read_c3d(path, mapping)
+    elif suffix == ".npz":
+        ref = _read_truth_npz(path, mapping)
     elif suffix in (".csv", ".txt") and _looks_like_anymocap(path):
         ref = _read_anybody(path, mapping)
     elif suffix == ".csv":
@@ -480,7 +532,8 @@ def read_reference(
     else:
         raise FormatError(
             f"{path}: unknown reference type {suffix or '(none)'} "
-            "(use .mot, .sto, .trc, .c3d, an AnyMoCap .txt/.csv or a legmocap angle .csv)"
+            "(use .mot, .sto, .trc, .c3d, an AnyMoCap .txt/.csv, a legmocap angle .csv or "
+            "a simulation truth .npz)"
         )
     t = ref.times_s
     if t.size < 2 or not np.all(np.isfinite(t)):

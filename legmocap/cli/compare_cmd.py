@@ -6,6 +6,7 @@ import math
 
 import click
 
+from legmocap.cli.main import _fail
 from legmocap.errors import LegmocapError
 
 _STATS = ("rms", "mean_diff", "sd_diff", "peak_diff", "r", "mae", "rom_error")
@@ -129,9 +130,7 @@ def compare(
     except LegmocapError as exc:
         if ctx.obj and ctx.obj.get("debug"):
             raise
-        click.echo(f"legmocap: error: {str(exc).strip().splitlines()[0]}", err=True)
-        ctx.exit(1)
-        return
+        raise click.exceptions.Exit(_fail(exc)) from None
     for run in batch.trials:
         c = run.comparison
         if not quiet or batch.summary is None:

@@ -25,10 +25,11 @@ def export(
 ) -> None:
     """Export RESULT.h5 to OpenSim (TRC, MOT, model.osim, IK setup) and AnyBody files."""
     from legmocap.errors import LegmocapError
-    from legmocap.pipeline.export import export_result_summary
+    from legmocap.pipeline.export import export_result_summary, select_kinds
 
     obj = ctx.obj or {}
     try:
+        select_kinds(only)  # fail before reading the result
         summary = export_result_summary(
             result, out_dir, obj.get("config"), only=only, body_mass_kg=body_mass_kg
         )

@@ -19,6 +19,10 @@ from legmocap.errors import LegmocapError
 #: command name -> "module:attribute" of its click command
 COMMANDS: dict[str, str] = {
     "config": "legmocap.cli.config_cmd:config",
+    "simulate": "legmocap.cli.simulate_cmd:simulate",
+    "capture": "legmocap.cli.capture_cmd:capture",
+    "demo": "legmocap.cli.demo_cmd:demo",
+    "devices": "legmocap.cli.devices_cmd:devices",
     "export": "legmocap.cli.export_cmd:export",
     "import": "legmocap.cli.import_cmd:import_",
     "info": "legmocap.cli.info_cmd:info",
@@ -26,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "report": "legmocap.cli.report_cmd:report",
     "batch": "legmocap.cli.batch_cmd:batch",
     "model": "legmocap.cli.model_cmd:model",
+    "track": "legmocap.cli.track_cmd:track",
 }
 
 
@@ -40,6 +45,16 @@ class LazyGroup(click.Group):
             return None
         module, attr = COMMANDS[name].split(":")
         return getattr(importlib.import_module(module), attr)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        """Run the subcommand; a LegmocapError becomes one line on stderr and exit code 1
+        (here, so that click's CliRunner sees exactly what a user sees)."""
+        try:
+            return super().invoke(ctx)
+        except LegmocapError as exc:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            raise click.exceptions.Exit(_fail(exc)) from None
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

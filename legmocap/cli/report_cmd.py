@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from legmocap.cli.compare_cmd import cycle_option
+from legmocap.cli.main import _fail
 from legmocap.errors import LegmocapError
 
 
@@ -59,8 +60,6 @@ def report(
     except LegmocapError as exc:
         if ctx.obj and ctx.obj.get("debug"):
             raise
-        click.echo(f"legmocap: error: {str(exc).strip().splitlines()[0]}", err=True)
-        ctx.exit(1)
-        return
+        raise click.exceptions.Exit(_fail(exc)) from None
     if not (ctx.obj and ctx.obj.get("quiet")):
         click.echo(f"wrote {path} (figures beside it: {path.stem}_*.png)")

@@ -27,6 +27,10 @@ mirrored cloud is detected and flipped), and depth images fall back to the ``int
 keyword, else to a typical Kinect v2 (a warning says so).
 
 Point clouds become depth images: ``depth[v, u] = round(z * depth_scale)``.
+
+MATLAB objects (e.g. a ``pointCloud``) cannot be read outside MATLAB: save their arrays
+(``ptCloud.Location``) instead. v5/v7 files are loaded into memory whole; v7.3 frames
+are read from disk one at a time.
 """
 
 from __future__ import annotations

@@ -111,6 +111,7 @@ def write_mot(
     )
     fmt = f"{{:.{decimals}f}}"
     rows = ["time\t" + "\t".join(labels)]
+    values = np.round(values, decimals) + 0.0  # no "-0.00000000"
     for t, row in zip(times_s, values, strict=True):
         rows.append(f"{t:.8f}\t" + "\t".join(fmt.format(v) for v in row))
     atomic_write_text(path, head + "\n".join(rows) + "\n")

@@ -23,9 +23,9 @@ import json
 import logging
 import math
 import re
+import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ __all__ = [
     "create_session",
     "append_to_session",
     "open_session",
+    "recover_session",
     "SessionWriter",
     "RecordingWriter",
     "Session",
@@ -79,7 +80,7 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
         if "already open for write" in text:
             raise FormatError(
                 f"{path}: session was not closed cleanly (a writer crashed or is still "
-                "writing); it can be read but not appended to"
+                "writing); it can be read, or copied with recover_session, but not appended to"
             ) from None
         if "signature" in text or "not an HDF5" in text.lower():
             raise FormatError(f"{path}: not an HDF5 file") from None
@@ -137,9 +138,37 @@ def append_to_session(path: str | Path, *, compression_level: int = 4) -> Sessio
         if not session.closed_cleanly:
             raise FormatError(
                 f"{path}: session was not closed cleanly (a writer crashed or is still "
-                "writing); it can be read but not appended to"
+                "writing); it can be read, or copied with recover_session, but not appended to"
             )
     return SessionWriter(path, compression_level=compression_level)
+
+
+def recover_session(path: str | Path, out_path: str | Path) -> Path:
+    """Copy a session that was not closed cleanly into a new, clean file (atomically).
+
+    Every recording is copied unchanged; an interrupted recording keeps ``complete``
+    False and gets ``n_frames`` (the readable frames) and ``recovered_utc``. The new file
+    can be appended to; ``path`` is only read.
+    """
+    from legmocap.formats.atomic import atomic_path
+
+    path, out_path = Path(path), Path(out_path)
+    with open_session(path) as session, atomic_path(out_path, overwrite=False) as tmp:
+        src = session._f
+        with h5py.File(tmp, "w-", libver="latest") as dst:
+            dst.attrs.update(dict(src.attrs))
+            src.copy(src["sensor"], dst, "sensor")
+            dst.create_group("recordings")
+            for name, rec in session.recordings.items():
+                src.copy(src["recordings"][name], dst["recordings"], name)
+                if not rec.complete:
+                    g = dst["recordings"][name]
+                    for key in ("depth", "times_s", "sequence", "ir", "raw_end"):
+                        if key in g:
+                            g[key].resize(rec.n_frames, axis=0)
+                    g.attrs["n_frames"] = np.int64(rec.n_frames)
+                    g.attrs["recovered_utc"] = _utc_now()
+    return out_path
 
 
 def _write_sensor(g: h5py.Group, sensor: SensorInfo) -> None:
@@ -194,7 +223,9 @@ class SessionWriter:
 
         A name that exists is an error, as is a second background recording. With
         ``discard_on_error`` an exception inside the ``with`` block deletes the partial
-        recording (used by imports); otherwise it is kept and marked incomplete.
+        recording (used by imports); otherwise it is kept and marked incomplete, except
+        after KeyboardInterrupt (Ctrl-C ends a capture), which closes it normally with
+        the attribute ``stopped_by = "interrupt"``.
         """
         if self._active is not None:
             raise FormatError(f"{self.path}: recording {self._active.name!r} is still open")
@@ -229,10 +260,10 @@ class SessionWriter:
             h, w = self.frame_shape
             frame_opts: dict[str, Any] = {"chunks": (1, h, w)}
             if self.compression_level > 0:
-                frame_opts.update(compression="gzip", compression_opts=self.compression_level)
-            g.create_dataset(
-                "depth", (0, h, w), np.uint16, maxshape=(None, h, w), shuffle=False, **frame_opts
-            )
+                frame_opts.update(
+                    compression="gzip", compression_opts=self.compression_level, shuffle=True
+                )
+            g.create_dataset("depth", (0, h, w), np.uint16, maxshape=(None, h, w), **frame_opts)
             g.create_dataset("times_s", (0,), np.float64, maxshape=(None,), chunks=(1024,))
             g.create_dataset("sequence", (0,), np.int64, maxshape=(None,), chunks=(1024,))
             if with_ir:
@@ -297,6 +328,34 @@ class RecordingWriter:
         self._last_time: float | None = None
         self._last_flush = time.monotonic()
         self._sha = hashlib.sha256()
+        # frames are flushed within FLUSH_INTERVAL_S even when the source stalls
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, name=f"legmocap-flush-{name}", daemon=True
+        )
+        self._flusher.start()
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(FLUSH_INTERVAL_S):
+            with self._lock:
+                if self._f is None or not self._dirty:
+                    continue
+                if time.monotonic() - self._last_flush < FLUSH_INTERVAL_S:
+                    continue
+                try:
+                    self._f.flush()
+                except (OSError, RuntimeError, ValueError) as exc:  # pragma: no cover
+                    log.warning("%s: background flush failed: %s", self.path, exc)
+                    continue
+                self._dirty = False
+                self._last_flush = time.monotonic()
+
+    def _stop_flusher(self) -> None:
+        self._stop.set()
+        if self._flusher.is_alive() and self._flusher is not threading.current_thread():
+            self._flusher.join()
 
     @property
     def path(self) -> Path:
@@ -310,6 +369,9 @@ class RecordingWriter:
             self.close()
         elif self.discard_on_error:
             self._discard()
+        elif exc_type is KeyboardInterrupt:  # Ctrl-C ends a capture: its frames are good
+            self.attrs["stopped_by"] = "interrupt"
+            self.close()
         else:
             self.close(error=f"{getattr(exc_type, '__name__', exc_type)}: {exc}")
 
@@ -335,9 +397,13 @@ class RecordingWriter:
         if self.with_ir:
             if frame.ir is None or np.shape(frame.ir) != depth.shape:
                 raise FormatError(f"{where}: recording has IR but the frame has no matching IR")
+        with self._lock:
+            self._write(frame, np.ascontiguousarray(depth), t)
+
+    def _write(self, frame: DepthFrame, depth: np.ndarray, t: float) -> None:
+        assert self._f is not None
         i = self.n_frames
         g = self._g
-        depth = np.ascontiguousarray(depth)
         g["depth"].resize(i + 1, axis=0)
         g["depth"][i] = depth
         if self.with_ir:
@@ -359,18 +425,22 @@ class RecordingWriter:
         self._sha.update(depth.astype("<u2", copy=False).tobytes())
         self.n_frames = i + 1
         self._last_time = t
+        self._dirty = True
         now = time.monotonic()
         if now - self._last_flush >= FLUSH_INTERVAL_S:
             self._f.flush()
+            self._dirty = False
             self._last_flush = now
 
     def close(self, error: str | None = None) -> None:
         """End the recording: mark it complete (or record the error that stopped it)."""
+        self._stop_flusher()
         if self._f is None:
             return
-        self._f.flush()
-        self._f.close()
-        self._f = None
+        with self._lock:
+            self._f.flush()
+            self._f.close()
+            self._f = None
         with _open_h5(self.path, "r+") as f:
             g = f["recordings"][self.name]
             g.attrs["n_frames"] = np.int64(self.n_frames)
@@ -385,6 +455,7 @@ class RecordingWriter:
         self._session._finished()
 
     def _discard(self) -> None:
+        self._stop_flusher()
         if self._f is not None:
             self._f.close()
             self._f = None
@@ -394,13 +465,6 @@ class RecordingWriter:
 
 
 # --------------------------------------------------------------------------- reading
-
-
-@dataclass(frozen=True)
-class _Layout:
-    name: str
-    dtype: str
-    ndim: int
 
 
 class Recording:
@@ -594,14 +658,14 @@ def open_session(path: str | Path) -> Session:
         raise FormatError(f"{path}: is a folder, not a session file")
     closed_cleanly = True
     try:
-        f = h5py.File(path, "r")
+        f = _open_read(path)
     except OSError as exc:
         if "already open for write" not in str(exc):
             if "signature" in str(exc):
                 raise FormatError(f"{path}: not an HDF5 file") from None
             raise FormatError(f"{path}: cannot open HDF5 file ({exc})") from None
         try:
-            f = h5py.File(path, "r", libver="latest", swmr=True)
+            f = _open_read(path, libver="latest", swmr=True)
         except OSError as exc2:
             raise FormatError(
                 f"{path}: was not closed cleanly and cannot be recovered ({exc2})"
@@ -616,6 +680,17 @@ def open_session(path: str | Path) -> Session:
     except (KeyError, ValueError, TypeError, OSError) as exc:
         f.close()
         raise FormatError(f"{path}: malformed session file ({exc})") from None
+
+
+def _open_read(path: Path, **options: Any) -> h5py.File:
+    """Open read-only; retry without HDF5 file locking where the file system lacks it (NFS)."""
+    try:
+        return h5py.File(path, "r", **options)
+    except OSError as exc:
+        if "lock" not in str(exc).lower():
+            raise
+        log.debug("%s: file locking unavailable (%s); opening without it", path, exc)
+        return h5py.File(path, "r", locking=False, **options)
 
 
 def _need(obj: h5py.Group, key: str, path: Path, what: str = "group") -> Any:

@@ -48,6 +48,7 @@ from legmocap.models.checks import check_landmarks, check_segment_points
 from legmocap.models.frames import scan_joint_centres, scan_segment_poses
 from legmocap.models.segmentation import (
     TransitionPlane,
+    drop_limb_outliers,
     label_points,
     orient_normals_outward,
     segment_axis,
@@ -100,8 +101,10 @@ def scan_labels(
     The segmentation of :func:`build_model` before the voxel grid (no checks).
     """
     lm = {k: np.asarray(v, float) for k, v in landmarks.items()}
+    points_m = np.asarray(points_m, float)
     centres = scan_joint_centres(lm)
-    return label_points(points_m, transition_planes(lm, centres, config, navel_height))
+    labels = label_points(points_m, transition_planes(lm, centres, config, navel_height))
+    return drop_limb_outliers(points_m, labels, centres, config.limb_radius_factor)
 
 
 def build_model(
@@ -163,6 +166,7 @@ def build_model(
     poses = scan_segment_poses(lm, centres)
     planes = transition_planes(lm, centres, config, navel_height)
     labels = label_points(points_m, planes)
+    labels = drop_limb_outliers(points_m, labels, centres, config.limb_radius_factor)
     counts = {name: int(np.sum(labels == k)) for k, name in enumerate(SEGMENTS)}
     log.debug("segment point counts before the voxel grid: %s", counts)
     check_segment_points(counts, config)

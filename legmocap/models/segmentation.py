@@ -17,7 +17,9 @@ The planes follow the thesis (the method's model build):
 
 Points within the plane margins (``hip_plane_margin_m``, ``knee_plane_margin_m``,
 ``ankle_plane_margin_m``) on either side are dropped, as are the left leg (below the mirrored
-hip plane, left of the midsagittal plane) and everything above the navel cut.
+hip plane, left of the midsagittal plane) and everything above the navel cut. Thigh and
+shank points much farther from the bone line than the rest of their slice of the limb
+(``ModelConfig.limb_radius_factor``: a hand resting on the thigh) are dropped as well.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ __all__ = [
     "voxel_average",
     "segment_axis",
     "orient_normals_outward",
+    "radial_outliers",
+    "drop_limb_outliers",
 ]
 
 #: Label of points that belong to no segment (margins, left leg, above the navel).
@@ -224,3 +228,63 @@ def orient_normals_outward(
     if len(dots) and np.mean(dots < 0) > 0.5:
         return -normals
     return np.asarray(normals, float).copy()
+
+
+def radial_outliers(
+    points_m: np.ndarray,
+    axis: tuple[np.ndarray, np.ndarray],
+    factor: float,
+    slice_m: float = 0.02,
+    iterations: int = 3,
+) -> np.ndarray:
+    """(n,) bool: points of a limb segment much farther from its bone line than the limb.
+
+    The limb (thigh, shank) is a tube around the line ``axis`` (a, b). In slices of
+    ``slice_m`` along it, a point is an outlier when its distance to the line exceeds
+    ``factor`` times the slice's median distance (recomputed without the outliers,
+    ``iterations`` times); slices beyond the line's ends use the radius of the nearest end
+    slice. This removes a hand or forearm touching the thigh in the scan.
+    """
+    p = np.asarray(points_m, float)
+    a, b = axis
+    length = float(np.linalg.norm(b - a))
+    w = (b - a) / length
+    s = (p - a) @ w
+    r = np.linalg.norm((p - a) - s[:, None] * w, axis=1)
+    n_slices = max(int(np.ceil(length / slice_m)), 1)
+    inner = np.clip(np.floor(s / slice_m).astype(np.int64), 0, n_slices - 1)
+    outlier = np.zeros(len(p), bool)
+    for _ in range(iterations):
+        radius = np.full(n_slices, np.nan)
+        for k in range(n_slices):
+            sel = (inner == k) & ~outlier & (s >= 0) & (s <= length)
+            if np.count_nonzero(sel) >= 10:
+                radius[k] = np.median(r[sel])
+        if np.all(np.isnan(radius)):
+            return outlier
+        idx = np.arange(n_slices)
+        ok = ~np.isnan(radius)
+        radius = np.interp(idx, idx[ok], radius[ok])
+        new = r > factor * radius[inner]
+        if np.array_equal(new, outlier):
+            break
+        outlier = new
+    return outlier
+
+
+def drop_limb_outliers(
+    points_m: np.ndarray, labels: np.ndarray, centres: dict[str, np.ndarray], factor: float
+) -> np.ndarray:
+    """Labels (n,) with the thigh's and shank's :func:`radial_outliers` set to DROPPED.
+
+    factor : ``ModelConfig.limb_radius_factor``; 0 keeps every point.
+    """
+    labels = np.array(labels, copy=True)
+    if factor <= 0:
+        return labels
+    for name, ends in (("thigh", ("RHJC", "RKJC")), ("shank", ("RKJC", "RAJC"))):
+        idx = np.flatnonzero(labels == SEGMENTS.index(name))
+        if len(idx):
+            out = radial_outliers(points_m[idx], (centres[ends[0]], centres[ends[1]]), factor)
+            labels[idx[out]] = DROPPED
+    return labels

@@ -78,6 +78,7 @@ __all__ = [
     "export",
     "export_result",
     "export_result_summary",
+    "select_kinds",
 ]
 
 _log = logging.getLogger(__name__)
@@ -140,7 +141,8 @@ def _safe_stem(name: str) -> str:
     return stem or "trial"
 
 
-def _select_kinds(only: Iterable[str] | str | None) -> tuple[str, ...]:
+def select_kinds(only: Iterable[str] | str | None) -> tuple[str, ...]:
+    """The export kinds picked by ``only`` ("trc,mot" or a list), in ``EXPORT_KINDS`` order."""
     if only is None:
         return EXPORT_KINDS
     items = only.split(",") if isinstance(only, str) else list(only)
@@ -162,7 +164,8 @@ def _prepare_trial(model: ArticulatedModel, floor_plane, trial, n_lab_frames: in
     poses_cam = np.full((n, 4, 4, 4), np.nan)
     if tracked.any():
         poses_cam[tracked] = forward_kinematics(model, q[tracked])
-    if not np.all(np.isfinite(T_lab)):
+    if not np.all(np.isfinite(T_lab)) or np.array_equal(T_lab, np.eye(4)):
+        # NaN or the identity default: the result has no lab frame, so make it here.
         if not tracked.any():
             raise ExportError(f"trial {trial.name!r}: no tracked frame to export")
         T_lab = lab_frame_from_tracking(floor_plane, poses_cam, tracked, n_lab_frames)
@@ -309,7 +312,8 @@ def _write_trial(tr: _Trial, stage: Path, kinds: tuple[str, ...], ecfg: Any) -> 
     if "ik" in kinds:
         atomic_write_text(
             stage / f"{stem}_ik_setup.xml",
-            _ik_setup_xml(stem, tr.marker_names, float(t_ok[0]), float(t_ok[-1])),
+            # the TRC's times as written (6 decimals), so IK keeps the first and last frames
+            _ik_setup_xml(stem, tr.marker_names, float(f"{t_ok[0]:.6f}"), float(f"{t_ok[-1]:.6f}")),
         )
     if "anybody" in kinds:
         ab = stage / "anybody"
@@ -370,7 +374,7 @@ def export(
     from legmocap.config import ExportConfig
 
     ecfg = getattr(config, "export", config) or ExportConfig()
-    kinds = _select_kinds(only)
+    kinds = select_kinds(only)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if body_mass_kg is not None:

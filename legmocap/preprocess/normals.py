@@ -36,8 +36,10 @@ def _smallest_eigvec(c00, c01, c02, c11, c12, c22):  # pragma: no cover - jitted
         return 0.0, 0.0, 1.0
     b00, b11, b22 = (c00 - q) / p, (c11 - q) / p, (c22 - q) / p
     b01, b02, b12 = c01 / p, c02 / p, c12 / p
-    detb = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (
-        b01 * b12 - b11 * b02
+    detb = (
+        b00 * (b11 * b22 - b12 * b12)
+        - b01 * (b01 * b22 - b12 * b02)
+        + b02 * (b01 * b12 - b11 * b02)
     )
     r = detb / 2.0
     if r <= -1.0:

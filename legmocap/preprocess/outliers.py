@@ -105,7 +105,9 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     for ch in range(5):
         for cy in range(1, ncy + 1):
             for cx in range(1, ncx + 1):
-                sat[ch, cy, cx] += sat[ch, cy - 1, cx] + sat[ch, cy, cx - 1] - sat[ch, cy - 1, cx - 1]
+                sat[ch, cy, cx] += (
+                    sat[ch, cy - 1, cx] + sat[ch, cy, cx - 1] - sat[ch, cy - 1, cx - 1]
+                )
     rects = _RECTS
     keep = np.zeros(n, np.bool_)
     stage = np.zeros(n, np.int8)

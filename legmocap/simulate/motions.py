@@ -10,6 +10,7 @@ blends from the subject's standing angles toward its targets). Motions:
 ``kick``      a fast kick: wind-up, knee extension at about 1000 deg/s, return (2 s)
 ``gait``      two treadmill-like gait cycles (stance foot kept on the floor) (2.2 s)
 ``stand``     quiet standing with postural sway (4 s)
+``still``     the standing rest pose without any motion (the scan pose) (2 s)
 
 Arm styles: ``folded`` (arms crossed over the chest, clear of the legs) or ``hanging`` (the
 right arm hangs over the hip and swings in front of the thigh).
@@ -147,6 +148,10 @@ def _stand(t: np.ndarray, rest: np.ndarray) -> tuple[np.ndarray, ...]:
     return ang, _zeros(t, 4), offset, _zeros(t, 3), 0.2 * sway
 
 
+def _still(t: np.ndarray, rest: np.ndarray) -> tuple[np.ndarray, ...]:
+    return np.tile(rest, (len(t), 1)), _zeros(t, 4), _zeros(t, 3), _zeros(t, 3), 0 * t
+
+
 MOTIONS: dict[str, Motion] = {
     m.name: m
     for m in (
@@ -156,6 +161,7 @@ MOTIONS: dict[str, Motion] = {
         Motion("kick", "fast kick (knee extension ~1000 deg/s)", 2.0, _kick),
         Motion("gait", "two gait cycles, stance foot on the floor", 2.2, _gait, True),
         Motion("stand", "quiet standing with sway", 4.0, _stand),
+        Motion("still", "the standing rest pose, motionless (the scan pose)", 2.0, _still),
     )
 }
 

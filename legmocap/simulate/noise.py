@@ -38,10 +38,11 @@ def axial_sigma_m(z_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
 
 
 def incidence_angle(normals: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """Angle (rad) between surface normals (..., 3) and the lines of sight (..., 3)."""
+    """Angle (rad) between unit surface normals (..., 3) and the lines of sight (..., 3)
+    (rays need not be unit vectors)."""
     r = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
-    n = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
-    return np.arccos(np.clip(np.abs(np.sum(r * n, axis=-1)), 0.0, 1.0))
+    c = np.einsum("...i,...i->...", r, normals)
+    return np.arccos(np.clip(np.abs(c), 0.0, 1.0))
 
 
 def add_axial_noise(

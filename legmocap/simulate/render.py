@@ -86,8 +86,10 @@ class RenderResult:
 class Renderer:
     """Ray casts one posed scene; build one per frame (scene construction is cheap).
 
-    vertices_camera : (n, 3) posed body vertices in the camera frame (None: empty room);
-    triangles : (m, 3); triangle_labels : (m,) segment ids.
+    The room's planes are intersected analytically; the body (an Open3D ray-casting scene)
+    only within the bounding box of its projection. vertices_camera : (n, 3) posed body
+    vertices in the camera frame (None: the empty room); triangles : (m, 3);
+    triangle_labels : (m,) segment ids.
     """
 
     def __init__(
@@ -100,20 +102,31 @@ class Renderer:
         triangle_labels: np.ndarray | None,
     ):
         self.intrinsics = intrinsics
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.labels: dict[int, np.ndarray] = {}
-        for v, t, lab in room.meshes():
-            gid = self.scene.add_triangles(
-                transform_points(T_camera_body, v).astype(np.float32), t.astype(np.uint32)
-            )
-            self.labels[gid] = np.full(len(t), lab, np.int8)
+        self.planes: list[tuple[np.ndarray, float, int]] = []
+        for v, _, lab in room.meshes():
+            vc = transform_points(T_camera_body, v)
+            n = np.cross(vc[1] - vc[0], vc[2] - vc[0])
+            n = n / np.linalg.norm(n)
+            self.planes.append((n, -float(n @ vc[0]), lab))
+        self.scene = None
+        self.window = (0, 0, 0, 0)
+        self.vertices_camera = vertices_camera
         if vertices_camera is not None:
-            gid = self.scene.add_triangles(
+            self.scene = o3d.t.geometry.RaycastingScene()
+            self.scene.add_triangles(
                 np.ascontiguousarray(vertices_camera, np.float32),
                 np.ascontiguousarray(triangles, np.uint32),
             )
-            self.labels[gid] = np.asarray(triangle_labels, np.int8)
-        self.body_id = gid if vertices_camera is not None else None
+            self.tri_labels = np.asarray(triangle_labels, np.int8)
+            front = vertices_camera[vertices_camera[:, 2] > 0.05]
+            u, v = intrinsics.project(front)
+            m = 3
+            self.window = (
+                int(np.clip(np.floor(u.min()) - m, 0, intrinsics.width)),
+                int(np.clip(np.ceil(u.max()) + m, 0, intrinsics.width)),
+                int(np.clip(np.floor(v.min()) - m, 0, intrinsics.height)),
+                int(np.clip(np.ceil(v.max()) + m, 0, intrinsics.height)),
+            )
 
     def rays(self, jitter: np.ndarray | None = None) -> np.ndarray:
         """(H, W, 3) ray directions (x/z, y/z, 1), optionally shifted by jitter (H, W, 2)."""
@@ -122,35 +135,50 @@ class Renderer:
             r = r + jitter
         return np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=-1)
 
-    def cast(self, directions: np.ndarray) -> RenderResult:
-        """Cast rays from the camera centre along directions (H, W, 3) with z component 1."""
+    def cast(self, directions: np.ndarray, room: RenderResult | None = None) -> RenderResult:
+        """Cast rays from the camera centre along directions (H, W, 3) with z component 1.
+
+        room : the empty room rendered along the same directions (reused instead of
+        intersecting the planes again).
+        """
         h, w = directions.shape[:2]
-        rays = np.zeros((h * w, 6), np.float32)
-        rays[:, 3:] = directions.reshape(-1, 3)
-        ans = self.scene.cast_rays(o3d.core.Tensor(rays))
-        t = ans["t_hit"].numpy().astype(np.float64)
-        gid = ans["geometry_ids"].numpy().astype(np.int64)
-        pid = ans["primitive_ids"].numpy().astype(np.int64)
-        normals = ans["primitive_normals"].numpy().astype(np.float64)
-        hit = np.isfinite(t)
-        label = np.full(h * w, NO_HIT, np.int8)
-        for g, labs in self.labels.items():
-            sel = hit & (gid == g)
-            label[sel] = labs[pid[sel]]
-        d = directions.reshape(-1, 3)
-        z = np.where(hit, t * d[:, 2], 0.0)
-        flip = np.sum(normals * d, axis=1) > 0
+        if room is not None:
+            z = np.where(room.z_m > 0, room.z_m, np.inf)
+            normals = room.normals.copy()
+            label = room.label.copy()
+        else:
+            z = np.full((h, w), np.inf)
+            normals = np.zeros((h, w, 3))
+            label = np.full((h, w), NO_HIT, np.int8)
+        for n, d, lab in self.planes if room is None else ():
+            denom = directions @ n
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = -d / denom
+            hit = (t > 0) & (t < z)
+            z[hit] = t[hit]
+            normals[hit] = n if d < 0 else -n
+            label[hit] = lab
+        if self.scene is not None:
+            u0, u1, v0, v1 = self.window
+            sub = directions[v0:v1, u0:u1]
+            if sub.size:
+                rays = np.zeros((sub.shape[0] * sub.shape[1], 6), np.float32)
+                rays[:, 3:] = sub.reshape(-1, 3)
+                ans = self.scene.cast_rays(o3d.core.Tensor(rays))
+                t = ans["t_hit"].numpy().reshape(sub.shape[:2])
+                pid = ans["primitive_ids"].numpy().reshape(sub.shape[:2])
+                nb = ans["primitive_normals"].numpy().reshape(sub.shape)
+                zw = z[v0:v1, u0:u1]
+                hit = np.isfinite(t) & (t < zw)
+                zw[hit] = t[hit]
+                nw = normals[v0:v1, u0:u1]
+                nw[hit] = nb[hit]
+                label[v0:v1, u0:u1][hit] = self.tri_labels[pid[hit]]
+        hit = np.isfinite(z)
+        flip = np.sum(normals * directions, axis=-1) > 0
         normals[flip] *= -1
-        pts = np.where(hit[:, None], t[:, None] * d, 0.0)
-        return RenderResult(
-            z.reshape(h, w), normals.reshape(h, w, 3), label.reshape(h, w), pts.reshape(h, w, 3)
-        )
-
-    def distance(self, points_camera: np.ndarray) -> np.ndarray:
-        """Unsigned distance of points (n, 3) to everything in the scene."""
-        q = o3d.core.Tensor(np.ascontiguousarray(points_camera, np.float32))
-        return self.scene.compute_distance(q).numpy().astype(np.float64)
-
+        z = np.where(hit, z, 0.0)  # z component of every direction is 1: t is the depth
+        return RenderResult(z, normals, label, z[..., None] * directions)
 
 def body_to_camera(T_body_camera: np.ndarray) -> np.ndarray:
     """``T_camera_body`` from ``T_body_camera``."""

@@ -152,6 +152,7 @@ class ModelIndex:
 
     segments: list[SegmentIndex]
     sample_idx: list[np.ndarray]
+    packed: object = None  # kernels.PackedIndex of the grid method
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}
@@ -185,7 +186,12 @@ def model_index(
         segs.append(si)
         k = min(model_samples, len(pts))
         samples.append(np.sort(rng.choice(len(pts), size=k, replace=False)))
-    index = ModelIndex(segs, samples)
+    packed = None
+    if method == "grid":
+        from legmocap.tracking.kernels import pack_index
+
+        packed = pack_index(segs)
+    index = ModelIndex(segs, samples, packed)
     for k in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
         del _CACHE[k]
     _CACHE[key] = (weakref.ref(model), index)

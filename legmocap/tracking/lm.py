@@ -95,32 +95,22 @@ def solve_lm(
         dt = data_to_model(state, index, frame.points, config)
         stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.max_correspondence_m)
         scale = max(dt.weight_sum, 1.0)
-        A, r, w = [dt.A], [dt.r], [dt.w]
+        H, g = dt.H.copy(), dt.g.copy()
         if use_model_to_data and config.free_space_weight > 0:
-            Am, rm, wm, n_checked = model_to_data(state, index, frame, intrinsics, config)
-            if len(rm):
-                A.append(Am)
-                r.append(rm)
-                w.append(wm * config.free_space_weight * scale / max(n_checked, 1))
-                stats = FitStats(
-                    stats.rmse_m,
-                    stats.inlier_ratio,
-                    stats.segment_rmse_m,
-                    stats.segment_inliers,
-                    float(np.sqrt(np.sum(rm**2) / max(n_checked, 1))),
-                )
+            Hm, gm, n_checked, rms = model_to_data(state, index, frame, intrinsics, config)
+            k = config.free_space_weight * scale / max(n_checked, 1)
+            H += k * Hm
+            g += k * gm
+            stats = FitStats(stats.rmse_m, stats.inlier_ratio, stats.segment_rmse_m,
+                             stats.segment_inliers, rms)  # fmt: skip
         Ap, rp, wp = prior_rows(q, q_pred, config, scale)
-        A.append(Ap)
-        r.append(rp)
-        w.append(wp)
-        A = np.concatenate(A)[:, free]
-        r = np.concatenate(r)
-        w = np.concatenate(w)
-        if len(r) == 0:
+        if len(rp):
+            H += Ap.T @ (Ap * wp[:, None])
+            g += Ap.T @ (wp * rp)
+        H = H[np.ix_(free, free)]
+        g = g[free]
+        if not np.any(H):
             break
-        Aw = A * w[:, None]
-        H = A.T @ Aw
-        g = Aw.T @ r
         H[np.diag_indices_from(H)] += lam * np.diag(H) + 1e-9 * scale
         try:
             step = -np.linalg.solve(H, g)

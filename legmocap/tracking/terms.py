@@ -12,7 +12,9 @@
   silhouette (the 2D registration term of Tagliasacchi et al. 2015).
 * priors: constant-velocity temporal prior and soft joint limits on q.
 
-Rows are returned as (A (m, 11), r (m,), w (m,)) for the increment of ``chain.py``.
+Terms return the normal equations (H (11, 11), g (11,)) of their weighted rows in the
+increment coordinates of ``chain.py`` (accumulated by the compiled kernels of
+``kernels.py``); the priors return rows (A, r, w).
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ from scipy import ndimage
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
-from legmocap.tracking.chain import ChainState, increment_between, point_jacobian
+from legmocap.tracking.chain import ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
+from legmocap.tracking.kernels import FIRST_SEGMENT, accumulate_rows, correspond_all
 
 __all__ = [
     "JOINT_LIMITS_RAD",
@@ -104,64 +107,79 @@ def robust_weights(r: np.ndarray, kernel: str, scale: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DataTerm:
-    """Data-to-model rows plus the fit statistics of the correspondences."""
+    """Normal equations of the data-to-model term plus the match statistics."""
 
-    A: np.ndarray
-    r: np.ndarray
-    w: np.ndarray
+    H: np.ndarray  # (11, 11)
+    g: np.ndarray  # (11,)
     weight_sum: float
     distances: np.ndarray  # (n,) distance of each data point to its match (inf: none)
     segment: np.ndarray  # (n,) segment of the match (-1: none)
 
 
+def _accumulate(state: ChainState, x, seg, D, r, w, H, g) -> None:
+    accumulate_rows(
+        np.ascontiguousarray(x), seg.astype(np.int64), np.ascontiguousarray(D),
+        np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(w, dtype=float),
+        state.axes, state.centres, FIRST_SEGMENT, H, g,
+    )  # fmt: skip
+
+
+def normal_equations(H: np.ndarray) -> np.ndarray:
+    """The symmetric matrix from an upper-triangle accumulation."""
+    return np.triu(H) + np.triu(H, 1).T
+
+
 def correspondences(
     state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per data point: segment (-1 none), model point index, distance."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per data point: segment (-1 none), model point index, distance, world model point
+    and normal (camera frame)."""
+    if index.packed is not None:
+        pk = index.packed
+        return correspond_all(
+            np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(state.poses),
+            pk.points, pk.normals, pk.neighbours, pk.grids, pk.origins, pk.dims, pk.cells,
+            pk.cut_n, pk.cut_o, float(config.max_correspondence_m),
+        )  # fmt: skip
     n = len(points)
     best_d = np.full(n, np.inf)
     best_s = np.full(n, -1)
     best_i = np.full(n, -1)
+    xm_out = np.zeros((n, 3))
+    nw_out = np.zeros((n, 3))
     for k, si in enumerate(index.segments):
         T = state.poses[k]
         R, t = T[:3, :3], T[:3, 3]
         local = (points - t) @ R
         idx, d = si.nearest(local, config.max_correspondence_m)
-        ok = idx >= 0
+        ok = (idx >= 0) & ~si.beyond_cuts(local)
         if not ok.any():
             continue
-        beyond = si.beyond_cuts(local)
-        ok &= ~beyond
+        safe = np.where(ok, idx, 0)
+        xm = si.points[safe] @ R.T + t
+        nw = si.normals[safe] @ R.T
         # back-facing model points attract no data (camera at the origin)
-        xm = si.points[np.where(ok, idx, 0)] @ R.T + t
-        nw = si.normals[np.where(ok, idx, 0)] @ R.T
         ok &= np.einsum("ij,ij->i", nw, xm) < 0.0
         better = ok & (d < best_d)
         best_d[better] = d[better]
         best_s[better] = k
         best_i[better] = idx[better]
-    return best_s, best_i, best_d
+        xm_out[better] = xm[better]
+        nw_out[better] = nw[better]
+    return best_s, best_i, best_d, xm_out, nw_out
 
 
 def data_to_model(
     state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
 ) -> DataTerm:
-    """Rows of the data-to-model term (see module docstring)."""
-    seg, idx, dist = correspondences(state, index, points, config)
+    """Normal equations of the data-to-model term (see module docstring)."""
+    seg, _, dist, xm_all, nw_all = correspondences(state, index, points, config)
     ok = seg >= 0
     p = points[ok]
     s = seg[ok]
-    i = idx[ok]
-    xm = np.empty_like(p)
-    nw = np.empty_like(p)
-    for k, si in enumerate(index.segments):
-        m = s == k
-        if m.any():
-            R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
-            xm[m] = si.points[i[m]] @ R.T + t
-            nw[m] = si.normals[i[m]] @ R.T
+    xm = xm_all[ok]
+    nw = nw_all[ok]
     e = xm - p
-    J = point_jacobian(state, xm, s)  # (m, 3, 11)
     counts = np.bincount(s, minlength=4).astype(float)
     if config.weight_by_point_count and len(s):
         active = max(int(np.count_nonzero(counts)), 1)
@@ -171,23 +189,16 @@ def data_to_model(
     rw = robust_weights(np.linalg.norm(e, axis=1), config.robust_kernel, config.robust_scale_m)
     base = seg_w[s] * rw
     alpha = config.point_to_plane_weight
-    A_pl = np.einsum("mj,mjk->mk", nw, J)
-    r_pl = np.einsum("mj,mj->m", nw, e)
-    rows_A = [A_pl]
-    rows_r = [r_pl]
-    rows_w = [alpha * base]
-    if alpha < 1.0:
-        rows_A.append(J.reshape(-1, 11))
-        rows_r.append(e.reshape(-1))
-        rows_w.append(np.repeat((1 - alpha) * base, 3))
-    return DataTerm(
-        A=np.concatenate(rows_A),
-        r=np.concatenate(rows_r),
-        w=np.concatenate(rows_w),
-        weight_sum=float(base.sum()),
-        distances=dist,
-        segment=seg,
-    )
+    H = np.zeros((11, 11))
+    g = np.zeros(11)
+    if len(s):
+        _accumulate(state, xm, s, nw, np.einsum("mj,mj->m", nw, e), alpha * base, H, g)
+        if alpha < 1.0:
+            for a in range(3):
+                D = np.zeros_like(e)
+                D[:, a] = 1.0
+                _accumulate(state, xm, s, D, e[:, a], (1 - alpha) * base, H, g)
+    return DataTerm(normal_equations(H), g, float(base.sum()), dist, seg)
 
 
 def model_to_data(
@@ -196,13 +207,13 @@ def model_to_data(
     frame: FrameData,
     intrinsics: CameraIntrinsics,
     config: TrackConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Free-space and silhouette rows (unit weights; the caller scales them).
-
-    Returns (A, r, w, n_checked): n_checked model points were tested.
+) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """Normal equations of the free-space and silhouette rows (unit weights per row; the
+    caller scales them). Returns (H, g, n_checked, rms_m): n_checked model points were
+    tested; rms_m is the RMS violation over them.
     """
     if frame.depth_m is None or frame.foreground is None:
-        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), 0
+        return np.zeros((11, 11)), np.zeros(11), 0, 0.0
     xs, segs = [], []
     for k, si in enumerate(index.segments):
         sel = index.sample_idx[k]
@@ -218,7 +229,7 @@ def model_to_data(
     keep = x[:, 2] > 0.1
     x, s = x[keep], s[keep]
     if len(x) == 0:
-        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), n_checked
+        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0
     u, v = intrinsics.project(x)
     ui = np.round(u).astype(int)
     vi = np.round(v).astype(int)
@@ -229,13 +240,16 @@ def model_to_data(
     fg = frame.foreground[vi, ui]
     z = x[:, 2]
     tau = config.free_space_margin_m
-    rows_A, rows_r = [], []
+    xs_, ss_, Ds_, rs_ = [], [], [], []
     # (a) in front of the observed foreground surface: push back along the optical axis
     front = fg & (d > 0) & (z < d - tau)
     if front.any():
-        J = point_jacobian(state, x[front], s[front])
-        rows_A.append(J[:, 2, :])
-        rows_r.append(z[front] - (d[front] - tau))
+        D = np.zeros((int(front.sum()), 3))
+        D[:, 2] = 1.0
+        xs_.append(x[front])
+        ss_.append(s[front])
+        Ds_.append(D)
+        rs_.append(z[front] - (d[front] - tau))
     # (b) over the background (observed depth behind the point): toward the silhouette
     free = ~fg & (d > 0) & (d > z + tau)
     if free.any() and frame.nearest_fg is not None:
@@ -248,21 +262,27 @@ def model_to_data(
         tc = np.where(ok, frame.nearest_fg[1, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 0)
         xf = x[free][ok]
         zf = z[free][ok]
-        J = point_jacobian(state, xf, s[free][ok])
         du = (u[free][ok] - (tc[ok] + c0)) * zf / intrinsics.fx
         dv = (v[free][ok] - (tr[ok] + r0)) * zf / intrinsics.fy
-        gx = -xf[:, 0] / zf
-        gy = -xf[:, 1] / zf
-        Au = J[:, 0, :] + gx[:, None] * J[:, 2, :]
-        Av = J[:, 1, :] + gy[:, None] * J[:, 2, :]
-        rows_A += [Au, Av]
-        rows_r += [du, dv]
-    if not rows_A:
-        return np.zeros((0, 11)), np.zeros(0), np.zeros(0), n_checked
-    A = np.concatenate(rows_A)
-    r = np.concatenate(rows_r)
+        one = np.ones(len(xf))
+        zero = np.zeros(len(xf))
+        for Dd, rr_ in (
+            (np.column_stack([one, zero, -xf[:, 0] / zf]), du),
+            (np.column_stack([zero, one, -xf[:, 1] / zf]), dv),
+        ):
+            xs_.append(xf)
+            ss_.append(s[free][ok])
+            Ds_.append(Dd)
+            rs_.append(rr_)
+    if not rs_:
+        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0
+    r = np.concatenate(rs_)
     w = robust_weights(r, config.robust_kernel, config.robust_scale_m)
-    return A, r, w, n_checked
+    H = np.zeros((11, 11))
+    g = np.zeros(11)
+    _accumulate(state, np.concatenate(xs_), np.concatenate(ss_), np.concatenate(Ds_), r, w, H, g)
+    rms = float(np.sqrt(np.sum(r**2) / max(n_checked, 1)))
+    return normal_equations(H), g, n_checked, rms
 
 
 def prior_rows(

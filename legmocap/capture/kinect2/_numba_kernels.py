@@ -149,8 +149,9 @@ def _stage2(a, b, amp_raw, z_table, x_table, k, depth, ir_sum_out, ir_out):
             ir_min = min(am0, min(am1, am2))
             ir_max = max(am0, max(am1, am2))
             ir_sum_out[r, c] = ir_sum
-            ir_out[r, c] = min((amp_raw[0, r, c] + amp_raw[1, r, c] + amp_raw[2, r, c]) / 3.0
-                               * k[7], 65535.0)
+            ir_out[r, c] = min(
+                (amp_raw[0, r, c] + amp_raw[1, r, c] + amp_raw[2, r, c]) / 3.0 * k[7], 65535.0
+            )
             t10 = 0.0
             if not (ir_min < k[1] or ir_sum < k[2]):
                 t0 = ph0 / two_pi * 3.0
@@ -249,28 +250,65 @@ def decode_frame(buf: np.ndarray, dec) -> tuple[np.ndarray, np.ndarray]:
     b = np.empty_like(a)
     amp = np.empty_like(a)
     mult = np.asarray(p.ab_multiplier_per_frq, np.float32)
-    _stage1(padded, _OFFSET, _SHIFT, dec.lut.astype(np.float32), dec.cos, dec.sin,
-            dec.z_table, mult, np.float32(p.ab_multiplier), a, b, amp)
+    _stage1(
+        padded,
+        _OFFSET,
+        _SHIFT,
+        dec.lut.astype(np.float32),
+        dec.cos,
+        dec.sin,
+        dec.z_table,
+        mult,
+        np.float32(p.ab_multiplier),
+        a,
+        b,
+        amp,
+    )
     edge_ok = np.ones((H, W), np.bool_)
     if p.bilateral_filter:
         fa = np.empty_like(a)
         fb = np.empty_like(b)
         threshold = (p.joint_bilateral_ab_threshold / p.ab_multiplier) ** 2
-        _bilateral(a, b, _GAUSS, np.float32(threshold),
-                   np.float32(1.442695 * p.joint_bilateral_exp),
-                   np.float32(p.joint_bilateral_max_edge), fa, fb, edge_ok)
+        _bilateral(
+            a,
+            b,
+            _GAUSS,
+            np.float32(threshold),
+            np.float32(1.442695 * p.joint_bilateral_exp),
+            np.float32(p.joint_bilateral_max_edge),
+            fa,
+            fb,
+            edge_ok,
+        )
         a, b = fa, fb
     depth = np.empty((H, W), np.float32)
     ir_sum = np.empty((H, W), np.float32)
     ir = np.empty((H, W), np.float32)
-    k2 = np.array([p.ab_multiplier, p.individual_ab_threshold, p.ab_threshold,
-                   p.ab_confidence_slope, p.ab_confidence_offset, p.min_dealias_confidence,
-                   p.max_dealias_confidence, p.ab_output_multiplier])
+    k2 = np.array(
+        [
+            p.ab_multiplier,
+            p.individual_ab_threshold,
+            p.ab_threshold,
+            p.ab_confidence_slope,
+            p.ab_confidence_offset,
+            p.min_dealias_confidence,
+            p.max_dealias_confidence,
+            p.ab_output_multiplier,
+        ]
+    )
     _stage2(a, b, amp, dec.z_table, dec.x_table, k2, depth, ir_sum, ir)
-    k3 = np.array([p.edge_ab_avg_min_value, p.edge_ab_std_dev_threshold,
-                   p.edge_close_delta_threshold, p.edge_far_delta_threshold,
-                   p.edge_max_delta_threshold, p.edge_avg_delta_threshold,
-                   p.min_depth_mm, p.max_depth_mm])
+    k3 = np.array(
+        [
+            p.edge_ab_avg_min_value,
+            p.edge_ab_std_dev_threshold,
+            p.edge_close_delta_threshold,
+            p.edge_far_delta_threshold,
+            p.edge_max_delta_threshold,
+            p.edge_avg_delta_threshold,
+            p.min_depth_mm,
+            p.max_depth_mm,
+        ]
+    )
     out = np.empty((H, W), np.float32)
     _edge(depth, ir_sum, edge_ok, k3, bool(p.edge_aware_filter), out)
     return out, ir

@@ -99,8 +99,13 @@ def sensor_intrinsics(params: DepthCameraParams, mirror: bool = False) -> Camera
         fy=float(params.fy),
         cx=float(cx),
         cy=float(params.cy - 0.5),
-        distortion=(float(params.k1), float(params.k2), float(params.p1), float(p2),
-                    float(params.k3)),
+        distortion=(
+            float(params.k1),
+            float(params.k2),
+            float(params.p1),
+            float(p2),
+            float(params.k3),
+        ),
         depth_scale=1000.0,
     )
 
@@ -253,8 +258,9 @@ class DepthDecoder:
                 # a weak centre pixel takes every neighbour with weight g (exponent 0)
                 use = np.where(c_strong, strong[sl], True)
                 w = np.where(
-                    use, g * np.exp(np.where(c_strong, -1.442695 * p.joint_bilateral_exp, 0.0)
-                                    * dist), 0.0
+                    use,
+                    g * np.exp(np.where(c_strong, -1.442695 * p.joint_bilateral_exp, 0.0) * dist),
+                    0.0,
                 ).astype(np.float32)
                 dacc[inner] += np.where(use, dist, 0.0)
                 wacc[inner] += w

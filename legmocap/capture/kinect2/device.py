@@ -41,8 +41,13 @@ class Kinect2Device:
     :data:`legmocap.capture.kinect2.replay.BLOB_FILES`).
     """
 
-    def __init__(self, transport: Transport, *, sleep: Callable[[float], None] = time.sleep,
-                 status_polls: int = 50) -> None:
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        sleep: Callable[[float], None] = time.sleep,
+        status_polls: int = 50,
+    ) -> None:
         self.transport = transport
         self.channel = P.CommandChannel(transport)
         self.sleep = sleep
@@ -168,10 +173,18 @@ class Kinect2Source:
     ``raw`` bytes when ``raw=True``.
     """
 
-    def __init__(self, transport_factory: Callable[[], Transport], config: Config, *,
-                 raw: bool = False, with_ir: bool = True, frame_timeout_s: float = 2.0,
-                 backend: str = "auto", device_options: dict | None = None,
-                 **options: Any) -> None:
+    def __init__(
+        self,
+        transport_factory: Callable[[], Transport],
+        config: Config,
+        *,
+        raw: bool = False,
+        with_ir: bool = True,
+        frame_timeout_s: float = 2.0,
+        backend: str = "auto",
+        device_options: dict | None = None,
+        **options: Any,
+    ) -> None:
         self._factory = transport_factory
         self.config = config
         self.raw = raw
@@ -192,8 +205,9 @@ class Kinect2Source:
         try:
             self.device.open()
             self.device.start()
-            self.decoder = decoder_from_blobs(self.device.blobs, self.decoder_params,
-                                              backend=self.backend)
+            self.decoder = decoder_from_blobs(
+                self.device.blobs, self.decoder_params, backend=self.backend
+            )
             self.sensor = sensor_info_from_blobs(self.device.blobs, self.decoder)
         except BaseException:
             self.close()

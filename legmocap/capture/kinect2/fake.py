@@ -26,8 +26,13 @@ from legmocap.capture.kinect2.stream import RawDepthFrame, StreamStats
 from legmocap.capture.kinect2.synthetic import EXAMPLE_DEPTH_PARAMS, synthetic_p0_tables
 from legmocap.capture.kinect2.transport import UsbStallError, UsbTimeoutError
 
-__all__ = ["FakeKinect", "HARDWARE_INFO_ISSUE_237", "firmware_response", "serial_response",
-           "color_params_response"]
+__all__ = [
+    "FakeKinect",
+    "HARDWARE_INFO_ISSUE_237",
+    "firmware_response",
+    "serial_response",
+    "color_params_response",
+]
 
 #: The 92-byte READ_HARDWARE_INFO answer quoted in OpenKinect/libfreenect2 issue #237
 #: (board id "GKP210.1X").
@@ -171,8 +176,9 @@ class FakeKinect:
         return frame
 
     def stream_stats(self) -> StreamStats:
-        return StreamStats(frames=self.frames_sent, dropped_frames=len(
-            [s for s in self._skip if s < self._seq]))
+        return StreamStats(
+            frames=self.frames_sent, dropped_frames=len([s for s in self._skip if s < self._seq])
+        )
 
     def close(self) -> None:
         self.log.append(("close",))

@@ -153,8 +153,12 @@ def pump_main(bus, address, conn, shm_name, ready_q, free_q, n_transfers, n_pack
         with usb1.USBContext() as ctx:
             handle = None
             for dev in ctx.getDeviceIterator(skip_on_error=True):
-                if (dev.getVendorID() == VENDOR_ID and dev.getProductID() in PRODUCT_IDS
-                        and dev.getBusNumber() == bus and dev.getDeviceAddress() == address):
+                if (
+                    dev.getVendorID() == VENDOR_ID
+                    and dev.getProductID() in PRODUCT_IDS
+                    and dev.getBusNumber() == bus
+                    and dev.getDeviceAddress() == address
+                ):
                     handle = dev.open()
                     break
             if handle is None:
@@ -174,8 +178,12 @@ def pump_main(bus, address, conn, shm_name, ready_q, free_q, n_transfers, n_pack
                             handler.running = True
                             for _ in range(n_transfers):
                                 t = handle.getTransfer(iso_packets=n_packets)
-                                t.setIsochronous(EP_DEPTH_ISO, bytearray(n_packets *
-                                                 ISO_PACKET_BYTES), handler, timeout=0)
+                                t.setIsochronous(
+                                    EP_DEPTH_ISO,
+                                    bytearray(n_packets * ISO_PACKET_BYTES),
+                                    handler,
+                                    timeout=0,
+                                )
                                 t.submit()
                                 handler.in_flight += 1
                                 transfers.append(t)
@@ -189,8 +197,10 @@ def pump_main(bus, address, conn, shm_name, ready_q, free_q, n_transfers, n_pack
                         elif cmd[0] == "stats":
                             stats = asdict(handler.assembler.stats)
                             stats["dropped_frames"] += dropped_consumer
-                            stats["extra"] = {"consumer_drops": dropped_consumer,
-                                              "transfer_errors": handler.transfer_errors}
+                            stats["extra"] = {
+                                "consumer_drops": dropped_consumer,
+                                "transfer_errors": handler.transfer_errors,
+                            }
                             conn.send(("ok", stats))
                         elif cmd[0] == "quit":
                             break
@@ -231,8 +241,15 @@ def _cancel(ctx, handler: IsoPacketHandler, transfers: list) -> None:
 class IsoPumpClient:
     """Parent side of the pump: starts the process, switches the stream, hands out frames."""
 
-    def __init__(self, bus: int, address: int, *, n_transfers: int | None = None,
-                 packets_per_transfer: int | None = None, start_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        bus: int,
+        address: int,
+        *,
+        n_transfers: int | None = None,
+        packets_per_transfer: int | None = None,
+        start_timeout_s: float = 10.0,
+    ) -> None:
         from multiprocessing import shared_memory
 
         auto_t, auto_p = ring_size()
@@ -247,8 +264,16 @@ class IsoPumpClient:
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=pump_main,
-            args=(bus, address, child, self._shm.name, self._ready, self._free,
-                  self.n_transfers, self.n_packets),
+            args=(
+                bus,
+                address,
+                child,
+                self._shm.name,
+                self._ready,
+                self._free,
+                self.n_transfers,
+                self.n_packets,
+            ),
             daemon=True,
             name="kinect2-iso-pump",
         )

@@ -19,6 +19,8 @@ This checks the implementation, not the physics of a real sensor.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from legmocap.capture.kinect2.protocol import DepthCameraParams
@@ -42,8 +44,15 @@ _STEPS = (0.0, 2.094395, 4.18879)
 #: A real sensor's depth parameters as printed in code-iai/iai_kinect2 issue #4
 #: (k1 0.0850694, k2 -0.27346 ...); k3 and the tangential terms are typical values.
 EXAMPLE_DEPTH_PARAMS = DepthCameraParams(
-    fx=367.573, fy=367.573, cx=256.171, cy=209.483, k1=0.0850694, k2=-0.27346, k3=0.0967,
-    p1=0.0, p2=0.0,
+    fx=367.573,
+    fy=367.573,
+    cx=256.171,
+    cy=209.483,
+    k1=0.0850694,
+    k2=-0.27346,
+    k3=0.0967,
+    p1=0.0,
+    p2=0.0,
 )
 
 
@@ -97,16 +106,23 @@ def pack_codes(codes: np.ndarray) -> bytes:
     ordered = np.zeros((n, HEIGHT, WIDTH), np.uint16)
     ordered[:, stream_rows[:, None], k[None, :]] = codes
     bits = (ordered[..., None] >> np.arange(11, dtype=np.uint16)) & 1  # (n, H, 512, 11)
-    packed = np.packbits(bits.reshape(n, HEIGHT, WIDTH * 11).astype(np.uint8), axis=-1,
-                         bitorder="little")
+    packed = np.packbits(
+        bits.reshape(n, HEIGHT, WIDTH * 11).astype(np.uint8), axis=-1, bitorder="little"
+    )
     assert packed.shape[-1] == 704
     return packed.tobytes()
 
 
+@functools.lru_cache(maxsize=4)
 def _device_rays(params: DepthCameraParams) -> tuple[np.ndarray, np.ndarray]:
     """Undistorted normalised rays of libfreenect2's image (pixel centres at +0.5)."""
     cam = CameraIntrinsics(
-        WIDTH, HEIGHT, params.fx, params.fy, params.cx - 0.5, params.cy - 0.5,
+        WIDTH,
+        HEIGHT,
+        params.fx,
+        params.fy,
+        params.cx - 0.5,
+        params.cy - 0.5,
         (params.k1, params.k2, params.p1, params.p2, params.k3),
     )
     v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(float)

@@ -43,8 +43,14 @@ log = logging.getLogger(__name__)
 
 ISO_PACKET_BYTES = 0x8400  # 33,792: wBytesPerInterval the sensor needs on 0x84
 #: libusb speed codes
-SPEED_NAMES = {0: "unknown", 1: "low (USB 1)", 2: "full (USB 1)", 3: "high (USB 2)",
-               4: "super (USB 3)", 5: "super+ (USB 3.1)"}
+SPEED_NAMES = {
+    0: "unknown",
+    1: "low (USB 1)",
+    2: "full (USB 1)",
+    3: "high (USB 2)",
+    4: "super (USB 3)",
+    5: "super+ (USB 3.1)",
+}
 USBFS_PARAM = Path("/sys/module/usbcore/parameters/usbfs_memory_mb")
 
 
@@ -163,8 +169,9 @@ def list_sensors(*, probe: bool = True, ring_bytes: int = 0) -> list[SensorEntry
     backend = libusb_backend()
     out = []
     for pid in PRODUCT_IDS:
-        for dev in usb.core.find(find_all=True, idVendor=VENDOR_ID, idProduct=pid,
-                                 backend=backend) or ():
+        for dev in (
+            usb.core.find(find_all=True, idVendor=VENDOR_ID, idProduct=pid, backend=backend) or ()
+        ):
             problems = []
             bus, address = int(dev.bus), int(dev.address)
             speed = int(dev.speed or 0)
@@ -193,8 +200,9 @@ def list_sensors(*, probe: bool = True, ring_bytes: int = 0) -> list[SensorEntry
                     serial, firmware = _probe(dev)
                 except CaptureError as exc:
                     problems.append(f"the sensor does not answer commands ({exc})")
-            out.append(SensorEntry(bus, address, pid, speed, serial, firmware, accessible,
-                                   tuple(problems)))
+            out.append(
+                SensorEntry(bus, address, pid, speed, serial, firmware, accessible, tuple(problems))
+            )
     return out
 
 
@@ -220,8 +228,15 @@ def _probe(dev) -> tuple[str, str]:
 class UsbTransport:
     """pyusb on interface 0 (commands) plus an iso pump process on interface 1."""
 
-    def __init__(self, dev, *, reset: bool = True, stream: bool = True,
-                 n_transfers: int | None = None, packets_per_transfer: int | None = None) -> None:
+    def __init__(
+        self,
+        dev,
+        *,
+        reset: bool = True,
+        stream: bool = True,
+        n_transfers: int | None = None,
+        packets_per_transfer: int | None = None,
+    ) -> None:
         import usb.core
         import usb.util
 
@@ -246,15 +261,25 @@ class UsbTransport:
         if stream:
             from legmocap.capture.kinect2.iso import IsoPumpClient
 
-            self._pump = IsoPumpClient(self.bus, self.address, n_transfers=n_transfers,
-                                       packets_per_transfer=packets_per_transfer)
+            self._pump = IsoPumpClient(
+                self.bus,
+                self.address,
+                n_transfers=n_transfers,
+                packets_per_transfer=packets_per_transfer,
+            )
 
     def control_out(self, request: UsbControlRequest, timeout_ms: int = 1000) -> None:
         import usb.core
 
         try:
-            self.dev.ctrl_transfer(request.request_type, request.request, request.value,
-                                   request.index, request.data or None, timeout_ms)
+            self.dev.ctrl_transfer(
+                request.request_type,
+                request.request,
+                request.value,
+                request.index,
+                request.data or None,
+                timeout_ms,
+            )
         except usb.core.USBError as exc:
             raise _translate(exc, request.name) from None
 
@@ -333,8 +358,12 @@ def open_usb_transport(serial: str | None = None, **options) -> UsbTransport:
         raise CaptureError(f"Kinect v2 at bus {entry.bus}: {entry.problems[0]}")
     import usb.core
 
-    dev = usb.core.find(idVendor=VENDOR_ID, idProduct=entry.product_id, backend=libusb_backend(),
-                        custom_match=lambda d: d.bus == entry.bus and d.address == entry.address)
+    dev = usb.core.find(
+        idVendor=VENDOR_ID,
+        idProduct=entry.product_id,
+        backend=libusb_backend(),
+        custom_match=lambda d: d.bus == entry.bus and d.address == entry.address,
+    )
     if dev is None:
         raise CaptureError("the Kinect v2 disappeared while opening it")
     return UsbTransport(dev, **options)

@@ -1,0 +1,89 @@
+"""``legmocap track``: a session and a model in, a result file out."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("track")
+@click.argument("session", type=click.Path(dir_okay=False))
+@click.option(
+    "--model", "model_path", required=True, type=click.Path(dir_okay=False),
+    help="Model file from `legmocap model build`.",
+)  # fmt: skip
+@click.option(
+    "-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False),
+    help="Result file to write (.h5).",
+)  # fmt: skip
+@click.option(
+    "--trial", "trials", multiple=True,
+    help="Trial to track (repeatable; default: every trial of the session).",
+)  # fmt: skip
+@click.option(
+    "--initial-pose", type=click.Path(dir_okay=False),
+    help="First-frame pose q (.npy, .json or text with 11 numbers; radians, metres).",
+)  # fmt: skip
+@click.option(
+    "--solver", type=click.Choice(["lm", "complex"]),
+    help="Solver (default: [track] solver of the config, lm).",
+)  # fmt: skip
+@click.pass_context
+def track(
+    ctx: click.Context,
+    session: str,
+    model_path: str,
+    out_path: str,
+    trials: tuple[str, ...],
+    initial_pose: str | None,
+    solver: str | None,
+) -> None:
+    """Track the trials of SESSION.h5 with the model; resumes an interrupted run."""
+    import dataclasses
+
+    from legmocap.config import Config
+    from legmocap.errors import LegmocapError
+    from legmocap.pipeline.track import TrialSummary, track_session
+
+    obj = ctx.obj or {}
+    config: Config = obj.get("config") or Config()
+    if solver:
+        config = dataclasses.replace(config, track=dataclasses.replace(config.track, solver=solver))
+    quiet = obj.get("quiet", False)
+    bars: dict[str, object] = {}
+
+    def progress(name: str, done: int, total: int) -> None:
+        if quiet:
+            return
+        from tqdm import tqdm
+
+        bar = bars.get(name)
+        if bar is None:
+            bar = bars[name] = tqdm(
+                total=total, initial=done, desc=name, unit="frame", leave=True,
+                dynamic_ncols=True, file=click.get_text_stream("stderr"),
+            )  # fmt: skip
+        bar.update(done - bar.n)  # type: ignore[attr-defined]
+        if done >= total:
+            bar.close()  # type: ignore[attr-defined]
+
+    summaries: list[TrialSummary] = []
+    try:
+        out = track_session(
+            session, model_path, out_path, config, trials=list(trials) or None,
+            progress=progress, initial_pose=initial_pose, summaries=summaries,
+        )  # fmt: skip
+    except LegmocapError as exc:
+        if obj.get("debug"):
+            raise
+        from legmocap.cli.main import _fail
+
+        raise click.exceptions.Exit(_fail(exc)) from None
+    finally:
+        for bar in bars.values():
+            bar.close()  # type: ignore[attr-defined]
+    for s in summaries:
+        click.echo(
+            f"trial {s.name}: {s.n_frames} frames, tracked {s.tracked}, re-initialised "
+            f"{s.reinitialised}, failed {s.failed}, no data {s.no_data} ({s.fps:.1f} frames/s)"
+        )
+    click.echo(f"wrote {out} (solver {config.track.solver})")

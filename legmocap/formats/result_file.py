@@ -1,0 +1,340 @@
+"""The result file (HDF5): tracked kinematics of a session's trials (docs/result-format.md).
+
+Layout::
+
+    /                 attrs legmocap_kind="result", format_version, legmocap_version,
+                      created_utc, subject_id, body_mass_kg (NaN = not given),
+                      config_json, provenance_json, status_codes_json
+    /model            the tracked model (legmocap.formats.model_file.write_model_group)
+    /camera           attrs intrinsics_json; dataset floor_plane (4,)
+    /trials/<name>    attrs n_frames, n_tracked; datasets times_s (T,), status (T,) int8,
+                      q (T, 11), q_filtered (T, 11), poses_camera (T, 4, 4, 4),
+                      marker_names (M,) str, markers_camera_m (T, M, 3),
+                      markers_lab_m (T, M, 3) (derived: T_lab_camera applied),
+                      angles_rad_raw (T, 5), angles_rad (T, 5), rmse_m (T,),
+                      inlier_ratio (T,), iterations (T,) int32, converged (T,) bool,
+                      segment_rmse_m (T, 4), T_lab_camera (4, 4)
+
+Every array has time as its first axis; NaN where a frame was not tracked.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from legmocap import __version__
+from legmocap.errors import FormatError
+from legmocap.formats.atomic import atomic_path
+from legmocap.formats.model_file import read_model_group, write_model_group
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import transform_points
+from legmocap.kinematics.landmarks import ANGLES
+from legmocap.models.articulated import N_COORDINATES, SEGMENTS, ArticulatedModel
+
+__all__ = [
+    "FORMAT_VERSION",
+    "SUPPORTED_VERSIONS",
+    "STATUS_CODES",
+    "STATUS_NAMES",
+    "TrialResult",
+    "Result",
+    "write_result",
+    "read_result",
+    "describe",
+]
+
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+STATUS_CODES: dict[str, int] = {"tracked": 0, "reinitialised": 1, "failed": 2, "no_data": 3}
+STATUS_NAMES: dict[int, str] = {v: k for k, v in STATUS_CODES.items()}
+_STR = h5py.string_dtype()
+
+#: dataset name -> (shape after T with M = markers, dtype)
+_TRIAL_ARRAYS: dict[str, tuple[tuple, Any]] = {
+    "times_s": ((), np.float64),
+    "status": ((), np.int8),
+    "q": ((N_COORDINATES,), np.float64),
+    "q_filtered": ((N_COORDINATES,), np.float64),
+    "poses_camera": ((len(SEGMENTS), 4, 4), np.float64),
+    "markers_camera_m": (("M", 3), np.float64),
+    "angles_rad_raw": ((len(ANGLES),), np.float64),
+    "angles_rad": ((len(ANGLES),), np.float64),
+    "rmse_m": ((), np.float64),
+    "inlier_ratio": ((), np.float64),
+    "iterations": ((), np.int32),
+    "converged": ((), np.bool_),
+    "segment_rmse_m": ((len(SEGMENTS),), np.float64),
+}
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """The tracked kinematics of one trial (T frames, M markers); see module docstring.
+
+    status : (T,) int8 codes of :data:`STATUS_CODES`; q : (T, 11) raw (NaN where not
+    tracked); q_filtered, poses_camera (T, 4, 4, 4), markers_camera_m (T, M, 3), angles_rad
+    (T, 5) from the filtered q; angles_rad_raw from the raw q (order ``ANGLES``);
+    T_lab_camera (4, 4) maps camera to the lab frame of the exports.
+    """
+
+    name: str
+    times_s: np.ndarray
+    status: np.ndarray
+    q: np.ndarray
+    q_filtered: np.ndarray
+    poses_camera: np.ndarray
+    marker_names: tuple[str, ...]
+    markers_camera_m: np.ndarray
+    angles_rad_raw: np.ndarray
+    angles_rad: np.ndarray
+    rmse_m: np.ndarray
+    inlier_ratio: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    segment_rmse_m: np.ndarray
+    T_lab_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(self.times_s))
+
+    @property
+    def tracked(self) -> np.ndarray:
+        """(T,) bool: status tracked or reinitialised."""
+        s = np.asarray(self.status)
+        return (s == STATUS_CODES["tracked"]) | (s == STATUS_CODES["reinitialised"])
+
+    @property
+    def markers_lab_m(self) -> np.ndarray:
+        """(T, M, 3) markers in the lab frame."""
+        return transform_points(np.asarray(self.T_lab_camera), self.markers_camera_m)
+
+    def status_counts(self) -> dict[str, int]:
+        """Frames per status name."""
+        s = np.asarray(self.status)
+        return {name: int(np.sum(s == code)) for name, code in STATUS_CODES.items()}
+
+
+@dataclass(frozen=True)
+class Result:
+    """A result file in memory: the model, camera, floor, trials, config and provenance."""
+
+    model: ArticulatedModel
+    intrinsics: CameraIntrinsics
+    floor_plane: np.ndarray
+    trials: dict[str, TrialResult]
+    config: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    subject_id: str = ""
+    body_mass_kg: float | None = None
+
+
+def _utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _to_json(data: Any) -> str:
+    return json.dumps(data, default=_json_default, sort_keys=True)
+
+
+def _plain(v: Any) -> Any:
+    return v.decode() if isinstance(v, bytes) else v
+
+
+def _shape(spec: tuple, m: int) -> tuple:
+    return tuple(m if s == "M" else s for s in spec)
+
+
+def _validate_trial(trial: TrialResult) -> None:
+    t = len(np.asarray(trial.times_s))
+    m = len(trial.marker_names)
+    for name, (spec, _) in _TRIAL_ARRAYS.items():
+        arr = np.asarray(getattr(trial, name))
+        want = (t, *_shape(spec, m))
+        if arr.shape != want:
+            raise FormatError(f"trial {trial.name!r}: {name} has shape {arr.shape}, not {want}")
+    if np.asarray(trial.T_lab_camera).shape != (4, 4):
+        raise FormatError(f"trial {trial.name!r}: T_lab_camera must be (4, 4)")
+    bad = set(np.unique(np.asarray(trial.status)).tolist()) - set(STATUS_NAMES)
+    if bad:
+        raise FormatError(f"trial {trial.name!r}: unknown status codes {sorted(bad)}")
+    if not trial.name or "/" in trial.name:
+        raise FormatError(f"trial name {trial.name!r} is not valid")
+
+
+def write_result(path: str | Path, result: Result) -> Path:
+    """Write a result file atomically (replacing ``path``); returns the path."""
+    path = Path(path)
+    for trial in result.trials.values():
+        _validate_trial(trial)
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            a = f.attrs
+            a["legmocap_kind"] = "result"
+            a["format_version"] = FORMAT_VERSION
+            a["legmocap_version"] = __version__
+            a["created_utc"] = str(result.provenance.get("created_utc", _utc_now()))
+            a["subject_id"] = str(result.subject_id)
+            mass = result.body_mass_kg
+            a["body_mass_kg"] = float("nan") if mass is None else float(mass)
+            a["config_json"] = _to_json(result.config)
+            a["provenance_json"] = _to_json(result.provenance)
+            a["status_codes_json"] = _to_json(STATUS_CODES)
+            write_model_group(f.create_group("model"), result.model)
+            cam = f.create_group("camera")
+            cam.attrs["intrinsics_json"] = _to_json(result.intrinsics.to_dict())
+            cam.create_dataset("floor_plane", data=np.asarray(result.floor_plane, np.float64))
+            trials = f.create_group("trials")
+            for name, trial in result.trials.items():
+                g = trials.create_group(name)
+                g.attrs["n_frames"] = trial.n_frames
+                g.attrs["n_tracked"] = int(trial.tracked.sum())
+                for key, (_, dtype) in _TRIAL_ARRAYS.items():
+                    data = np.asarray(getattr(trial, key)).astype(dtype)
+                    opts = {"compression": "gzip", "compression_opts": 4} if data.size > 64 else {}
+                    g.create_dataset(key, data=data, **opts)
+                g.create_dataset("marker_names", data=np.array(trial.marker_names, dtype=_STR))
+                g.create_dataset("T_lab_camera", data=np.asarray(trial.T_lab_camera, np.float64))
+                g.create_dataset("markers_lab_m", data=trial.markers_lab_m, compression="gzip")
+    return path
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.exists():
+        raise FormatError(f"{path}: file not found")
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, not a result file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise FormatError(f"{path}: not an HDF5 file (expected a legmocap result .h5)") from None
+    kind = _plain(f.attrs.get("legmocap_kind"))
+    try:
+        if kind is None:
+            raise FormatError(f"{path}: not a legmocap file (no legmocap_kind attribute)")
+        if kind != "result":
+            raise FormatError(f"{path}: is a legmocap {kind} file, not a result")
+        try:
+            version = int(f.attrs.get("format_version"))
+        except (TypeError, ValueError):
+            raise FormatError(f"{path}: missing or malformed format_version") from None
+        if version not in SUPPORTED_VERSIONS:
+            raise FormatError(
+                f"{path}: unknown result format version {version} (this legmocap "
+                f"{__version__} reads {', '.join(map(str, SUPPORTED_VERSIONS))})"
+            )
+        for group in ("model", "camera", "trials"):
+            if group not in f or not isinstance(f[group], h5py.Group):
+                raise FormatError(f"{path}: missing group /{group}")
+    except FormatError:
+        f.close()
+        raise
+    return f
+
+
+def _read_trial(g: h5py.Group, path: Path) -> TrialResult:
+    name = g.name.rsplit("/", 1)[-1]
+    values: dict[str, Any] = {}
+    for key in (*_TRIAL_ARRAYS, "marker_names", "T_lab_camera"):
+        if key not in g or not isinstance(g[key], h5py.Dataset):
+            raise FormatError(f"{path}: missing dataset {g.name}/{key}")
+        values[key] = g[key][()]
+    names = tuple(_plain(n) for n in values.pop("marker_names").tolist())
+    trial = TrialResult(
+        name=name,
+        marker_names=names,
+        **{
+            k: np.asarray(v, dtype=_TRIAL_ARRAYS[k][1])
+            for k, v in values.items()
+            if k in _TRIAL_ARRAYS
+        },
+        T_lab_camera=np.asarray(values["T_lab_camera"], np.float64),
+    )
+    try:
+        _validate_trial(trial)
+    except FormatError as exc:
+        raise FormatError(f"{path}: {exc}") from None
+    return trial
+
+
+def read_result(path: str | Path) -> Result:
+    """The result file at ``path`` (validated)."""
+    path = Path(path)
+    with _open(path) as f:
+        try:
+            a = f.attrs
+            model = read_model_group(f["model"], path)
+            intr = CameraIntrinsics.from_dict(
+                json.loads(_plain(f["camera"].attrs["intrinsics_json"]))
+            )
+            floor = np.asarray(f["camera"]["floor_plane"][()], np.float64)
+            trials = {name: _read_trial(g, path) for name, g in f["trials"].items()}
+            mass = float(a.get("body_mass_kg", float("nan")))
+            return Result(
+                model=model,
+                intrinsics=intr,
+                floor_plane=floor,
+                trials=trials,
+                config=json.loads(_plain(a.get("config_json", "{}"))),
+                provenance=json.loads(_plain(a.get("provenance_json", "{}"))),
+                subject_id=str(_plain(a.get("subject_id", ""))),
+                body_mass_kg=mass if math.isfinite(mass) else None,
+            )
+        except FormatError:
+            raise
+        except (KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
+            raise FormatError(f"{path}: malformed result file ({exc})") from None
+
+
+def describe(path: str | Path) -> str:
+    """A human-readable summary of a result file (several lines)."""
+    path = Path(path)
+    result = read_result(path)
+    prov = result.provenance
+    lines = [
+        f"{path}: legmocap result (format {FORMAT_VERSION}), made by legmocap "
+        f"{prov.get('legmocap_version', '?')} on {prov.get('created_utc', '?')}",
+        f"  subject: {result.subject_id or '(not given)'}; session: "
+        f"{prov.get('session_path', '?')}; solver: {prov.get('solver', '?')}",
+    ]
+    floor = result.floor_plane
+    if np.all(np.isfinite(floor)):
+        lines.append(f"  floor: camera {floor[3]:.3f} m above it")
+    else:
+        lines.append("  floor: not found (lab frame from the pelvis)")
+    for name, t in result.trials.items():
+        c = t.status_counts()
+        dur = float(t.times_s[-1] - t.times_s[0]) if t.n_frames > 1 else 0.0
+        tr = t.tracked
+        rmse = float(np.nanmedian(t.rmse_m[tr])) * 1000 if tr.any() else float("nan")
+        lines.append(
+            f"  trial {name}: {t.n_frames} frames ({dur:.2f} s), tracked {c['tracked']}, "
+            f"re-initialised {c['reinitialised']}, failed {c['failed']}, no data "
+            f"{c['no_data']}; median RMS residual {rmse:.1f} mm"
+        )
+        if tr.any():
+            deg = np.degrees(t.angles_rad[tr])
+            rng = ", ".join(
+                f"{a} {np.nanmin(deg[:, i]):.0f}..{np.nanmax(deg[:, i]):.0f}"
+                for i, a in enumerate(ANGLES)
+            )
+            lines.append(f"    angles (deg): {rng}")
+    return "\n".join(lines)

@@ -1,0 +1,507 @@
+"""``track``: a session and a model in, a result file out (resumable).
+
+For every requested trial: frames are read in chunks, processed
+(:class:`legmocap.preprocess.processor.FrameProcessor`, with the session's background),
+fitted (:class:`legmocap.tracking.tracker.Tracker`), then the coordinates are low-pass
+filtered (:mod:`legmocap.kinematics.filtering`) and turned into segment poses, markers and
+angles (:func:`kinematics_from_q`), and the lab frame of the exports is found
+(:func:`legmocap.kinematics.lab_frame.lab_frame_from_tracking`).
+
+All-zero frames and frames with no subject point left are ``no_data`` and are not given to
+the tracker. The result is written atomically at the end.
+
+Resuming: every ``checkpoint_every`` frames (and at the end of each trial) the frames done
+so far and the tracker's state are saved in a sidecar ``<out>.partial`` (written
+atomically). A later run with the same session (sha256), model (sha256), configuration,
+trials and initial pose continues where the last checkpoint stopped, and gives the same
+result as an uninterrupted run; any mismatch discards the sidecar. The tracker's state is
+taken with its ``get_state()`` / ``set_state()`` methods when it has them, by pickling it
+otherwise; a tracker that can be neither restarts the interrupted trial from its start.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import pickle
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from legmocap import __version__
+from legmocap.config import Config, config_hash, config_to_dict
+from legmocap.errors import FormatError, LegmocapError, TrackingError
+from legmocap.formats.atomic import atomic_path
+from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
+from legmocap.kinematics.angles import angles_from_landmarks
+from legmocap.kinematics.filtering import filter_coordinates
+from legmocap.models.articulated import (
+    COORDINATE_NAMES,
+    N_COORDINATES,
+    ArticulatedModel,
+    forward_kinematics,
+    marker_positions,
+)
+
+__all__ = [
+    "track_session",
+    "kinematics_from_q",
+    "read_initial_pose",
+    "partial_path",
+    "TrialSummary",
+]
+
+log = logging.getLogger(__name__)
+
+#: progress(trial_name, frames_done, n_frames)
+ProgressFn = Callable[[str, int, int], None]
+#: tracker_factory(model, track_config, intrinsics, initial_q) -> object with .step(cloud)
+TrackerFactory = Callable[..., Any]
+
+_CHUNK_FRAMES = 16
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """Frames per status of one trial (what the CLI prints)."""
+
+    name: str
+    n_frames: int
+    tracked: int
+    reinitialised: int
+    failed: int
+    no_data: int
+    fps: float  # frames processed per second of wall time (this run)
+
+
+def _utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def partial_path(out_path: str | Path) -> Path:
+    """The checkpoint sidecar of an output file."""
+    out_path = Path(out_path)
+    return out_path.with_name(out_path.name + ".partial")
+
+
+# -- kinematics ---------------------------------------------------------------------------
+def kinematics_from_q(
+    model: ArticulatedModel, q: np.ndarray
+) -> tuple[np.ndarray, tuple[str, ...], np.ndarray, np.ndarray]:
+    """Segment poses, markers and the five angles of coordinates q (T, 11).
+
+    Returns (poses_camera (T, 4, 4, 4), marker_names (M,), markers_camera_m (T, M, 3),
+    angles_rad (T, 5)); rows where q has a NaN are NaN. The angles are those of
+    ``docs/conventions.md`` from the landmarks and joint centres carried by the segments
+    (:func:`legmocap.kinematics.angles.angles_from_landmarks`).
+    """
+    q = np.asarray(q, float).reshape(-1, N_COORDINATES)
+    n = len(q)
+    names = model.marker_names
+    poses = np.full((n, 4, 4, 4), np.nan)
+    markers = np.full((n, len(names), 3), np.nan)
+    angles = np.full((n, 5), np.nan)
+    ok = np.all(np.isfinite(q), axis=1)
+    if ok.any():
+        p = forward_kinematics(model, q[ok])
+        got, m = marker_positions(model, p)
+        assert got == names
+        poses[ok] = p
+        markers[ok] = m
+        lm = {name: m[:, i] for i, name in enumerate(names)}
+        angles[ok] = angles_from_landmarks(lm, use_given_centres=True)
+    return poses, names, markers, angles
+
+
+def read_initial_pose(path: str | Path) -> np.ndarray:
+    """An initial pose q (11,) from a file: ``.npy``; ``.json`` with a list ``"q"`` or a
+    mapping coordinate name -> value (``COORDINATE_NAMES``); or text with 11 numbers.
+    Radians and metres, camera frame."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: initial pose file not found")
+    try:
+        if path.suffix.lower() == ".npy":
+            q = np.load(path, allow_pickle=False)
+        elif path.suffix.lower() == ".json":
+            data = json.loads(path.read_text(encoding="utf-8"))
+            data = data.get("q", data) if isinstance(data, dict) else data
+            if isinstance(data, dict):
+                missing = [c for c in COORDINATE_NAMES if c not in data]
+                if missing:
+                    raise FormatError(f"{path}: initial pose lacks {', '.join(missing)}")
+                data = [data[c] for c in COORDINATE_NAMES]
+            q = np.asarray(data, float)
+        else:
+            q = np.asarray(path.read_text(encoding="utf-8").replace(",", " ").split(), float)
+    except FormatError:
+        raise
+    except (ValueError, TypeError, OSError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: cannot read the initial pose ({exc})") from None
+    q = np.asarray(q, float).reshape(-1)
+    if q.shape != (N_COORDINATES,) or not np.all(np.isfinite(q)):
+        raise FormatError(f"{path}: initial pose must be {N_COORDINATES} finite numbers")
+    return q
+
+
+# -- checkpoints --------------------------------------------------------------------------
+_PER_FRAME = {
+    "q": ((N_COORDINATES,), np.float64, np.nan),
+    "status": ((), np.int8, STATUS_CODES["no_data"]),
+    "converged": ((), np.bool_, False),
+    "iterations": ((), np.int32, 0),
+    "rmse_m": ((), np.float64, np.nan),
+    "inlier_ratio": ((), np.float64, 0.0),
+    "segment_rmse_m": ((4,), np.float64, np.nan),
+}
+
+
+def _empty_arrays(n: int) -> dict[str, np.ndarray]:
+    return {k: np.full((n, *shape), fill, dtype) for k, (shape, dtype, fill) in _PER_FRAME.items()}
+
+
+def _tracker_state(tracker: Any) -> bytes | None:
+    try:
+        if hasattr(tracker, "get_state") and hasattr(tracker, "set_state"):
+            return pickle.dumps(tracker.get_state(), protocol=pickle.HIGHEST_PROTOCOL)
+        return pickle.dumps(tracker, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:  # noqa: BLE001 - any pickling failure means "no state"
+        log.debug("tracker state cannot be saved (%s): checkpoints at trial ends only", exc)
+        return None
+
+
+def _restore_tracker(tracker: Any, state: bytes) -> Any:
+    obj = pickle.loads(state)  # noqa: S301 - our own sidecar, validated by hashes
+    if hasattr(tracker, "get_state") and hasattr(tracker, "set_state"):
+        tracker.set_state(obj)
+        return tracker
+    return obj
+
+
+def _write_partial(path: Path, key: str, done: dict[str, dict]) -> None:
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["legmocap_kind"] = "track_partial"
+            f.attrs["key"] = key
+            for name, d in done.items():
+                g = f.create_group(name)
+                g.attrs["n_done"] = d["n_done"]
+                g.attrs["complete"] = d["complete"]
+                g.attrs["elapsed_s"] = d.get("elapsed_s", 0.0)
+                for k in _PER_FRAME:
+                    g.create_dataset(k, data=d["arrays"][k][: d["n_done"]])
+                if d.get("state") is not None:
+                    g.create_dataset("tracker_state", data=np.void(d["state"]))
+
+
+def _read_partial(path: Path, key: str) -> dict[str, dict]:
+    if not path.exists():
+        return {}
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("legmocap_kind") != "track_partial" or f.attrs.get("key") != key:
+                log.warning("%s: checkpoint of another run; starting afresh", path)
+                return {}
+            out = {}
+            for name, g in f.items():
+                state = g["tracker_state"][()].tobytes() if "tracker_state" in g else None
+                out[name] = {
+                    "n_done": int(g.attrs["n_done"]),
+                    "complete": bool(g.attrs["complete"]),
+                    "elapsed_s": float(g.attrs.get("elapsed_s", 0.0)),
+                    "arrays": {k: g[k][()] for k in _PER_FRAME},
+                    "state": state,
+                }
+            return out
+    except (OSError, KeyError, ValueError) as exc:
+        log.warning("%s: unreadable checkpoint (%s); starting afresh", path, exc)
+        return {}
+
+
+# -- the pipeline -------------------------------------------------------------------------
+def _record(arrays: dict[str, np.ndarray], i: int, fit: Any) -> None:
+    status = STATUS_CODES.get(str(fit.status))
+    if status is None:
+        raise TrackingError(f"tracker returned unknown status {fit.status!r}")
+    arrays["status"][i] = status
+    tracked = status in (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"])
+    arrays["q"][i] = np.asarray(fit.q, float) if tracked else np.nan
+    arrays["converged"][i] = bool(fit.converged)
+    arrays["iterations"][i] = int(fit.iterations)
+    arrays["rmse_m"][i] = float(fit.rmse_m)
+    arrays["inlier_ratio"][i] = float(fit.inlier_ratio)
+    arrays["segment_rmse_m"][i] = np.asarray(fit.segment_rmse_m, float)
+
+
+def _default_tracker_factory() -> TrackerFactory:
+    try:
+        from legmocap.tracking.tracker import Tracker
+    except ImportError as exc:  # pragma: no cover - until the tracker exists
+        raise TrackingError(f"the tracker is not available ({exc})") from None
+    return Tracker
+
+
+def _finish_trial(
+    name: str,
+    times_s: np.ndarray,
+    fps: float,
+    arrays: dict[str, np.ndarray],
+    model: ArticulatedModel,
+    config: Config,
+    floor_plane: np.ndarray,
+    notes: dict,
+) -> TrialResult:
+    q = arrays["q"]
+    steps = np.diff(times_s)
+    fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
+    tc = config.track
+    q_f = q.copy()
+    if np.isfinite(q).all(axis=1).any() and tc.filter_cutoff_hz < fs / 2:
+        q_f = filter_coordinates(q, fs, tc.filter_cutoff_hz, tc.filter_order, times_s=times_s)
+    elif np.isfinite(q).any():
+        notes["filter"] = f"not filtered: cut-off {tc.filter_cutoff_hz} Hz >= Nyquist {fs / 2}"
+    _, names, _, angles_raw = kinematics_from_q(model, q)
+    poses, names, markers, angles = kinematics_from_q(model, q_f)
+    tracked = np.isin(arrays["status"], (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"]))
+    T_lab_camera = np.eye(4)
+    try:
+        from legmocap.kinematics.lab_frame import lab_frame_from_tracking
+
+        T_lab_camera = lab_frame_from_tracking(
+            floor_plane, poses, tracked, n_frames=config.export.lab_frame_frames
+        )
+        notes["lab_frame"] = "lab_frame_from_tracking"
+    except ImportError:  # pragma: no cover - until the lab frame module exists
+        notes["lab_frame"] = "identity (legmocap.kinematics.lab_frame not available)"
+    except LegmocapError as exc:
+        notes["lab_frame"] = f"identity ({exc})"
+        log.warning("trial %s: %s", name, exc)
+    return TrialResult(
+        name=name,
+        times_s=np.asarray(times_s, float),
+        status=arrays["status"].astype(np.int8),
+        q=q,
+        q_filtered=q_f,
+        poses_camera=poses,
+        marker_names=names,
+        markers_camera_m=markers,
+        angles_rad_raw=angles_raw,
+        angles_rad=angles,
+        rmse_m=arrays["rmse_m"],
+        inlier_ratio=arrays["inlier_ratio"],
+        iterations=arrays["iterations"],
+        converged=arrays["converged"],
+        segment_rmse_m=arrays["segment_rmse_m"],
+        T_lab_camera=T_lab_camera,
+    )
+
+
+def track_session(
+    session_path: str | Path,
+    model_path: str | Path,
+    out_path: str | Path,
+    config: Config | None = None,
+    trials: list[str] | tuple[str, ...] | None = None,
+    progress: ProgressFn | None = None,
+    initial_pose: str | Path | np.ndarray | None = None,
+    *,
+    tracker_factory: TrackerFactory | None = None,
+    checkpoint_every: int = 150,
+    summaries: list[TrialSummary] | None = None,
+) -> Path:
+    """Track the trials of a session with a model and write the result file.
+
+    Parameters
+    ----------
+    session_path, model_path : the inputs (read-only); out_path : the result ``.h5``.
+    config : the resolved configuration (``preprocess``, ``track``, ``export`` are used).
+    trials : names of the trials to track (default: every trial of the session).
+    progress : called as ``progress(trial, frames_done, n_frames)`` after every chunk.
+    initial_pose : a q (11,) or a file (:func:`read_initial_pose`) for the first frame.
+    tracker_factory : ``factory(model, track_config, intrinsics, initial_q)`` making the
+        per-trial tracker (default :class:`legmocap.tracking.tracker.Tracker`).
+    checkpoint_every : frames between checkpoints of the ``.partial`` sidecar.
+    summaries : if given, a :class:`TrialSummary` per trial is appended to it.
+
+    Returns the result path. Raises FormatError for unreadable inputs and TrackingError
+    when a trial is unknown or the session has none; no output is written then.
+    """
+    from legmocap.formats.model_file import read_model
+    from legmocap.formats.session import open_session
+    from legmocap.preprocess.processor import FrameProcessor
+
+    config = config or Config()
+    session_path, model_path, out_path = Path(session_path), Path(model_path), Path(out_path)
+    started = _utc_now()
+    model = read_model(model_path)
+    if isinstance(initial_pose, str | Path):
+        q0 = read_initial_pose(initial_pose)
+    elif initial_pose is not None:
+        q0 = np.asarray(initial_pose, float).reshape(-1)
+        if q0.shape != (N_COORDINATES,) or not np.all(np.isfinite(q0)):
+            raise TrackingError(f"initial pose must be {N_COORDINATES} finite numbers")
+    else:
+        q0 = None
+    factory = tracker_factory or _default_tracker_factory()
+    if not out_path.parent.is_dir():
+        raise FormatError(f"{out_path.parent}: output folder does not exist")
+    with open_session(session_path) as session:
+        available = session.trials
+        if not available:
+            raise TrackingError(f"{session_path}: the session has no trial to track")
+        names = list(trials) if trials else list(available)
+        unknown = [n for n in names if n not in available]
+        if unknown:
+            raise TrackingError(
+                f"{session_path}: no trial {unknown[0]!r} (trials: {', '.join(available)})"
+            )
+        session_sha = _sha256(session_path)
+        model_sha = _sha256(model_path)
+        cfg_hash = config_hash(config, ("preprocess", "track", "export"))
+        key = json.dumps(
+            {
+                "session": session_sha,
+                "model": model_sha,
+                "config": cfg_hash,
+                "trials": names,
+                "initial_pose": None if q0 is None else q0.tolist(),
+                "version": __version__,
+            },
+            sort_keys=True,
+        )
+        partial = partial_path(out_path)
+        done = _read_partial(partial, key)
+        background = session.background
+        bg_depth = background.read_depth() if background is not None else None
+        notes: dict[str, Any] = {}
+        if background is None:
+            notes["background"] = "none in the session: no background subtraction, no floor"
+            log.warning("%s: no background recording", session_path)
+        intr = session.intrinsics
+        processor = FrameProcessor(intr, bg_depth, config.preprocess)
+        floor = processor.floor_plane
+        results: dict[str, TrialResult] = {}
+        trial_notes: dict[str, dict] = {}
+        for name in names:
+            rec = available[name]
+            n = rec.n_frames
+            arrays = _empty_arrays(n)
+            tracker = factory(model, config.track, intr, q0)
+            start = 0
+            elapsed = 0.0
+            prev = done.get(name)
+            tnotes: dict[str, Any] = {}
+            if prev is not None and (prev["complete"] or prev["state"] is not None):
+                k = prev["n_done"]
+                for a in _PER_FRAME:
+                    arrays[a][:k] = prev["arrays"][a][:k]
+                if not prev["complete"]:
+                    tracker = _restore_tracker(tracker, prev["state"])
+                start = k
+                elapsed = prev["elapsed_s"]
+                tnotes["resumed_at_frame"] = k
+                log.info("trial %s: resuming at frame %d of %d", name, k, n)
+            times = rec.times_s
+            t_run = time.perf_counter()
+            since = 0
+            state = None
+            if progress is not None:
+                progress(name, start, n)
+            for c0 in range(start, n, _CHUNK_FRAMES):
+                c1 = min(n, c0 + _CHUNK_FRAMES)
+                block = rec.read_depth(c0, c1)
+                for j in range(c1 - c0):
+                    i = c0 + j
+                    depth = block[j]
+                    if not depth.any():
+                        arrays["status"][i] = STATUS_CODES["no_data"]
+                        continue
+                    cloud = processor.process(depth, float(times[i]))
+                    if cloud.is_empty:
+                        arrays["status"][i] = STATUS_CODES["no_data"]
+                        continue
+                    _record(arrays, i, tracker.step(cloud))
+                since += c1 - c0
+                if since >= checkpoint_every and c1 < n:
+                    since = 0
+                    state = _tracker_state(tracker)
+                    if state is not None:
+                        done[name] = {
+                            "n_done": c1,
+                            "complete": False,
+                            "arrays": arrays,
+                            "state": state,
+                            "elapsed_s": elapsed + time.perf_counter() - t_run,
+                        }
+                        _write_partial(partial, key, done)
+                if progress is not None:
+                    progress(name, c1, n)
+            run_s = time.perf_counter() - t_run
+            done[name] = {
+                "n_done": n,
+                "complete": True,
+                "arrays": arrays,
+                "state": None,
+                "elapsed_s": elapsed + run_s,
+            }
+            _write_partial(partial, key, done)
+            tnotes["tracking_wall_s"] = round(elapsed + run_s, 3)
+            results[name] = _finish_trial(
+                name, times, rec.fps, arrays, model, config, floor, tnotes
+            )
+            trial_notes[name] = tnotes
+            if summaries is not None:
+                c = results[name].status_counts()
+                summaries.append(
+                    TrialSummary(
+                        name=name,
+                        n_frames=n,
+                        tracked=c["tracked"],
+                        reinitialised=c["reinitialised"],
+                        failed=c["failed"],
+                        no_data=c["no_data"],
+                        fps=(n - start) / run_s if run_s > 0 else float("nan"),
+                    )
+                )
+        provenance = {
+            "legmocap_version": __version__,
+            "created_utc": _utc_now(),
+            "started_utc": started,
+            "session_path": str(session_path.resolve()),
+            "session_sha256": session_sha,
+            "model_path": str(model_path.resolve()),
+            "model_sha256": model_sha,
+            "config_hash": cfg_hash,
+            "solver": config.track.solver,
+            "initial_pose": None if q0 is None else q0.tolist(),
+            "notes": notes,
+            "trials": trial_notes,
+        }
+        result = Result(
+            model=model,
+            intrinsics=intr,
+            floor_plane=floor,
+            trials=results,
+            config=config_to_dict(config),
+            provenance=provenance,
+            subject_id=session.subject_id or model.subject_id,
+            body_mass_kg=session.body_mass_kg,
+        )
+    write_result(out_path, result)
+    partial.unlink(missing_ok=True)
+    return out_path

@@ -1,0 +1,180 @@
+"""Compiled inner loops of the articulated solver (numba): closest points over all segments
+and the accumulation of the normal equations. Same arithmetic as the numpy reference in
+``terms.py`` / ``chain.py``; tests compare them."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["PackedIndex", "pack_index", "correspond_all", "accumulate_rows"]
+
+FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3], np.int64)
+
+
+class PackedIndex:
+    """All segments' grids and points in flat arrays (global point indices)."""
+
+    def __init__(self, points, normals, neighbours, grids, origins, dims, cells, cut_n, cut_o):
+        self.points = points
+        self.normals = normals
+        self.neighbours = neighbours
+        self.grids = grids
+        self.origins = origins
+        self.dims = dims
+        self.cells = cells
+        self.cut_n = cut_n
+        self.cut_o = cut_o
+
+
+def pack_index(segments) -> PackedIndex:
+    """Pack the SegmentIndex list (grid method) into flat arrays."""
+    offs = np.cumsum([0] + [len(s.points) for s in segments])
+    pts = np.concatenate([s.points for s in segments])
+    nrm = np.concatenate([s.normals for s in segments])
+    nb = np.concatenate([s.neighbours + offs[k] for k, s in enumerate(segments)]).astype(np.int32)
+    k = segments[0].grid.shape[3]
+    grids, goffs = [], [0]
+    for j, s in enumerate(segments):
+        g = s.grid.reshape(-1, k).astype(np.int64)
+        g = np.where(g >= 0, g + offs[j], -1)
+        grids.append(g)
+        goffs.append(goffs[-1] + len(g))
+    dims = np.array([list(s.grid.shape[:3]) + [goffs[j]] for j, s in enumerate(segments)], np.int64)
+    origins = np.array([s.grid_origin for s in segments])
+    cells = np.array([s.grid_cell_m for s in segments])
+    c = max(1, max(len(s.cut_offsets) for s in segments))
+    cut_n = np.zeros((len(segments), c, 3))
+    cut_o = np.full((len(segments), c), np.inf)
+    for j, s in enumerate(segments):
+        cut_n[j, : len(s.cut_offsets)] = s.cut_normals
+        cut_o[j, : len(s.cut_offsets)] = s.cut_offsets
+    return PackedIndex(pts, nrm, nb, np.concatenate(grids).astype(np.int32), origins, dims,
+                       cells, cut_n, cut_o)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut_n, cut_o,
+                   max_d):  # pragma: no cover  # fmt: skip
+    """Per data point: segment (-1), global model index, distance, world model point/normal."""
+    n = points.shape[0]
+    nseg = poses.shape[0]
+    k = grids.shape[1]
+    seg_out = np.full(n, -1, np.int64)
+    idx_out = np.full(n, -1, np.int64)
+    d_out = np.full(n, np.inf)
+    xm = np.zeros((n, 3))
+    nw = np.zeros((n, 3))
+    loc = np.zeros(3)
+    for p in range(n):
+        for s in range(nseg):
+            # local coordinates: R^T (x - t)
+            for a in range(3):
+                v = 0.0
+                for b in range(3):
+                    v += poses[s, b, a] * (points[p, b] - poses[s, b, 3])
+                loc[a] = v
+            beyond = False
+            for c in range(cut_o.shape[1]):
+                if loc[0] * cut_n[s, c, 0] + loc[1] * cut_n[s, c, 1] + loc[2] * cut_n[s, c, 2] > cut_o[s, c]:
+                    beyond = True
+            if beyond:
+                continue
+            cx = int(np.floor((loc[0] - origins[s, 0]) / cells[s] + 0.5))
+            cy = int(np.floor((loc[1] - origins[s, 1]) / cells[s] + 0.5))
+            cz = int(np.floor((loc[2] - origins[s, 2]) / cells[s] + 0.5))
+            nx, ny, nz = dims[s, 0], dims[s, 1], dims[s, 2]
+            if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
+                continue
+            row = dims[s, 3] + (cx * ny + cy) * nz + cz
+            best = -1
+            bd = np.inf
+            for j in range(k):
+                c = grids[row, j]
+                if c < 0:
+                    break
+                d = 0.0
+                for a in range(3):
+                    e = pts[c, a] - loc[a]
+                    d += e * e
+                if d < bd:
+                    bd = d
+                    best = c
+            if best < 0:
+                continue
+            for _ in range(4):
+                moved = False
+                for j in range(nb.shape[1]):
+                    c = nb[best, j]
+                    d = 0.0
+                    for a in range(3):
+                        e = pts[c, a] - loc[a]
+                        d += e * e
+                    if d < bd:
+                        bd = d
+                        best = c
+                        moved = True
+                if not moved:
+                    break
+            bd = np.sqrt(bd)
+            if bd > max_d or bd >= d_out[p]:
+                continue
+            # facing test in the camera frame (camera at the origin)
+            dot = 0.0
+            wx = np.zeros(3)
+            wn = np.zeros(3)
+            for a in range(3):
+                vx = poses[s, a, 3]
+                vn = 0.0
+                for b in range(3):
+                    vx += poses[s, a, b] * pts[best, b]
+                    vn += poses[s, a, b] * nrm[best, b]
+                wx[a] = vx
+                wn[a] = vn
+                dot += vx * vn
+            if dot >= 0.0:
+                continue
+            seg_out[p] = s
+            idx_out[p] = best
+            d_out[p] = bd
+            for a in range(3):
+                xm[p, a] = wx[a]
+                nw[p, a] = wn[a]
+    return seg_out, idx_out, d_out, xm, nw
+
+
+@numba.njit(cache=True)
+def accumulate_rows(x, seg, D, r, w, axes, centres, first, H, g):  # pragma: no cover
+    """H += sum w (D^T J)^T (D^T J), g += sum w (D^T J)^T r for world points x on segments seg.
+
+    D : (m, 3) direction of each scalar row (the row is D . (d x / d increment)).
+    """
+    m = x.shape[0]
+    row = np.zeros(11)
+    for p in range(m):
+        if w[p] == 0.0:
+            continue
+        dx, dy, dz = D[p, 0], D[p, 1], D[p, 2]
+        row[0] = dx
+        row[1] = dy
+        row[2] = dz
+        for j in range(3, 11):
+            if seg[p] < first[j]:
+                row[j] = 0.0
+                continue
+            ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
+            vx = x[p, 0] - centres[j, 0]
+            vy = x[p, 1] - centres[j, 1]
+            vz = x[p, 2] - centres[j, 2]
+            cx = ay * vz - az * vy
+            cy = az * vx - ax * vz
+            cz = ax * vy - ay * vx
+            row[j] = dx * cx + dy * cy + dz * cz
+        wp = w[p]
+        rp = r[p]
+        for i in range(11):
+            ri = row[i] * wp
+            g[i] += ri * rp
+            for j in range(i, 11):
+                H[i, j] += ri * row[j]
+    return H, g
