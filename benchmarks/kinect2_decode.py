@@ -10,6 +10,7 @@ backend and filter setting; with ``--workers N`` also through a pool of N proces
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -32,13 +33,14 @@ def make_frame() -> tuple[bytes, np.ndarray]:
     return raw, p0
 
 
-def rate(decoder: DepthDecoder, raw: bytes, seconds: float) -> float:
+def rate(decoder: DepthDecoder, raw: bytes, seconds: float) -> tuple[float, float]:
+    """(frames per second of wall time, CPU milliseconds per frame)."""
     decoder.decode(raw)  # warm-up (numba compile / cache load)
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         decoder.decode(raw)
         n += 1
-    return n / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0), (time.process_time() - c0) / n * 1000
 
 
 def _init(p0: np.ndarray, threads: int) -> None:
@@ -56,7 +58,8 @@ def _decode(raw: bytes) -> int:
 
 
 def pool_rate(raw: bytes, p0: np.ndarray, workers: int, seconds: float) -> float:
-    with ProcessPoolExecutor(workers, initializer=_init, initargs=(p0, 1)) as pool:
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(workers, ctx, initializer=_init, initargs=(p0, 1)) as pool:
         list(pool.map(_decode, [raw] * workers * 2))
         n, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
@@ -80,12 +83,14 @@ def main() -> None:
             dec = DepthDecoder(PARAMS, p0, params, backend=backend)
             rows.append((backend, label, rate(dec, raw, args.seconds)))
     if args.workers:
-        rows.append((f"numba x{args.workers} processes", "bilateral + edge",
-                     pool_rate(raw, p0, args.workers, args.seconds)))
-    print(f"Kinect v2 depth decode, 512 x 424, {os.cpu_count()} CPUs")
-    print(f"{'backend':26} {'filters':18} {'frames/s':>9} {'>= 30':>6}")
-    for backend, label, fps in rows:
-        print(f"{backend:26} {label:18} {fps:9.1f} {'yes' if fps >= 30 else 'no':>6}")
+        fps = pool_rate(raw, p0, args.workers, args.seconds)
+        rows.append((f"numba x{args.workers} processes", "bilateral + edge", (fps, float("nan"))))
+    load = os.getloadavg()[0]
+    print(f"Kinect v2 depth decode, 512 x 424, {os.cpu_count()} CPUs, load average {load:.1f}")
+    print(f"{'backend':26} {'filters':18} {'frames/s':>9} {'cpu ms/frame':>13} {'>= 30':>6}")
+    for backend, label, (fps, cpu_ms) in rows:
+        print(f"{backend:26} {label:18} {fps:9.1f} {cpu_ms:13.1f} {'yes' if fps >= 30 else 'no':>6}")
+    print("frames/s is wall time (shared machine); cpu ms/frame sums all decoder threads.")
 
 
 if __name__ == "__main__":

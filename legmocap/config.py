@@ -182,7 +182,9 @@ class TrackConfig:
     joint_limit_weight: float = _opt(10.0, "soft joint-limit penalty", ge=0)
     min_inlier_ratio: float = _opt(0.5, "a frame below this inlier ratio has failed", ge=0, le=1)
     max_rmse_m: float = _opt(0.015, "a frame above this RMS residual has failed", gt=0)
-    init_hypotheses: int = _opt(8, "first-frame hypotheses tried", ge=1)
+    init_hypotheses: int = _opt(
+        24, "first-frame rotations about the long axis tried (each both ways up)", ge=1
+    )
     filter_cutoff_hz: float = _opt(2.0, "Butterworth low-pass cut-off (thesis: 2 Hz)", gt=0)
     filter_order: int = _opt(2, "Butterworth order (applied forward and backward)", ge=1, le=8)
     complex_tolerance: float = _opt(0.005, "Complex method convergence (thesis: 0.005)", gt=0)
@@ -200,6 +202,10 @@ class TrackConfig:
         0.015, "model points this far in front of the observed depth violate free space", ge=0
     )
     lm_damping: float = _opt(1e-3, "Levenberg-Marquardt damping of diag(J^T W J)", ge=0)
+    inlier_distance_m: float = _opt(
+        0.02, "a data point this close to the model (and a model point this close to the "
+        "observed depth) is an inlier of the fit statistics", gt=0,
+    )
     reinit_after_failures: int = _opt(
         5, "consecutive failed frames before a global re-initialisation", ge=1
     )

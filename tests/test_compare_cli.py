@@ -225,3 +225,21 @@ def test_compare_as_a_real_subprocess(files) -> None:
         p.stderr.strip()
         == f"legmocap: error: {files['dir'] / 'nope.trc'}: reference file not found"
     )
+
+
+def test_legmocap_exports_compare_to_zero(files, tmp_path: Path) -> None:
+    """Every export of F read back as a reference gives the result's own angles."""
+    from legmocap.pipeline.compare import compare_result
+    from legmocap.pipeline.export import export_result
+
+    paths = export_result(files["result"], tmp_path, only="trc,angles,mot,gait2392,anybody")
+    refs = [p for p in paths if p.suffix in (".trc", ".mot", ".c3d", ".csv")]
+    refs += [p for p in paths if p.name.endswith("-euler-right_leg_tlem.txt")]
+    kinds = set()
+    for ref in refs:
+        run = compare_result(files["result"], ref, cycle="whole")
+        kinds.add(run.reference.kind)
+        for name in ANGLES:
+            assert run.comparison.stats[name].rms < 0.05, (ref.name, name)
+    assert kinds >= {"markers:trc", "opensim:legmocap", "opensim:gait2392", "angles-csv",
+                     "anybody", "markers:c3d"}  # fmt: skip

@@ -18,6 +18,7 @@ from legmocap.geometry.rotations import rot_zxy
 from legmocap.kinematics.landmarks import ANGLES, LANDMARKS, harrington_rhjc
 
 opensim = pytest.importorskip("opensim")
+opensim.Logger.removeFileSink()  # no opensim.log in the working folder
 
 RATE_HZ = 50.0
 

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from legmocap.analysis.compare import (
     STATISTICS,
@@ -221,3 +223,29 @@ def test_summary_across_trials() -> None:
     assert one["angles"]["knee_flexion"]["rms"]["sd"] is None
     with pytest.raises(AnalysisError):
         summarise_comparisons([])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    shift=st.floats(-1e4, 1e4),
+    bias=st.floats(-20, 20),
+    gain=st.floats(0.5, 2.0),
+    rate=st.sampled_from([15.0, 30.0, 100.0]),
+)
+def test_invariants_of_the_statistics(shift: float, bias: float, gain: float, rate: float):
+    """Moving both clocks changes nothing; a bias moves only the mean (and peak) difference;
+    a gain about zero changes nothing of r."""
+    t = np.arange(0, 4, 1 / rate)
+    ref = _trial(t)
+    est = {k: gain * v for k, v in ref.items()}
+    base = compare_angles(t, est, t, ref)
+    moved = compare_angles(t + shift, est, t + shift, ref)
+    biased = compare_angles(t, {k: v + bias for k, v in est.items()}, t, ref)
+    for name in ANGLES:
+        a, b, c = base.stats[name], moved.stats[name], biased.stats[name]
+        assert b.rms == pytest.approx(a.rms, abs=1e-6)
+        assert c.mean_diff == pytest.approx(a.mean_diff + bias, abs=1e-6)
+        assert c.peak_diff == pytest.approx(a.peak_diff + bias, abs=1e-6)
+        assert c.sd_diff == pytest.approx(a.sd_diff, abs=1e-6)
+        assert c.rom_error == pytest.approx(a.rom_error, abs=1e-6)
+        assert c.r == pytest.approx(a.r, abs=1e-9) and a.r == pytest.approx(1.0)

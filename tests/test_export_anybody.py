@@ -110,3 +110,9 @@ def test_point_file_and_c3d_validation(tmp_path):
     with pytest.raises(FormatError, match="no such"):
         read_c3d(tmp_path / "missing.c3d")
     assert not (tmp_path / "c.c3d").exists() and not (tmp_path / "a.txt").exists()
+
+
+def test_read_c3d_rejects_garbage(tmp_path):
+    (tmp_path / "bad.c3d").write_bytes(b"not a c3d file")
+    with pytest.raises(FormatError, match="bad.c3d: not a readable C3D"):
+        read_c3d(tmp_path / "bad.c3d")

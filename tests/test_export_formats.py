@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from legmocap.errors import FormatError
+from legmocap.errors import ExportError, FormatError
 from legmocap.formats.angles_csv import ANGLES_CSV_HEADER, read_angles_csv, write_angles_csv
 from legmocap.formats.mot import read_storage, write_mot
 from legmocap.formats.trc import TRC_KEYS, read_trc, write_trc
@@ -205,3 +205,14 @@ def test_trc_and_angles_csv_score_against_the_shared_truth(shared, tmp_path):
     assert res["rmse_mm"] < 1e-3 and res["markers_missing"] == []
     assert res["matched_frames"] == keep.sum()
     assert all(v["rms"] < 1e-4 for v in res["angle_file"].values())
+
+
+def test_surface_mesh_hull_without_normals(rng):
+    from legmocap.formats.osim import surface_mesh
+
+    pts = rng.normal(size=(200, 3))
+    v, f = surface_mesh(pts, None)
+    assert f.max() < len(v) and len(f) >= 4
+    assert np.all(np.isin(v, pts))
+    with pytest.raises(ExportError, match="fewer than 4"):
+        surface_mesh(pts[:3], None)

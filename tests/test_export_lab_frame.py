@@ -66,11 +66,12 @@ def test_uses_first_tracked_frames_only(rng):
     assert np.isfinite(T).all()
 
 
-def test_flipped_normal_and_no_floor(rng):
+def test_floor_normal_is_trusted_and_no_floor(rng, caplog):
     plane, poses, _ = _scene(rng)
-    T1 = lab_frame_from_tracking(plane, poses, np.ones(20, bool))
-    T2 = lab_frame_from_tracking(-plane, poses, np.ones(20, bool))
-    np.testing.assert_allclose(T1, T2, atol=1e-12)
+    T2 = lab_frame_from_tracking(-plane, poses, np.ones(20, bool))  # an upside-down pelvis
+    np.testing.assert_allclose(T2[1, :3], -plane[:3], atol=1e-12)
+    assert np.linalg.det(T2[:3, :3]) == pytest.approx(1.0)
+    assert "upside down" in caplog.text
     T3 = lab_frame_from_tracking(np.full(4, np.nan), poses, np.ones(20, bool))
     assert np.linalg.det(T3[:3, :3]) == pytest.approx(1.0)
 

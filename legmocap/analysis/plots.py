@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -149,12 +150,20 @@ def plot_fit_quality(
     ax2.legend(loc="lower right", fontsize=9)
     ax2.grid(True, alpha=0.3)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    patches = []
-    for name, colour in STATUS_COLOURS.items():
-        idx = np.array([s == name for s in status], bool)
-        if idx.any():
-            ax3.bar(t[idx], 1.0, width=dt, color=colour, align="center", lw=0)
-        patches.append(Patch(color=colour, label=f"{name.replace('_', ' ')}: {int(idx.sum())}"))
+    names = list(STATUS_COLOURS)
+    codes = np.array([names.index(s) if s in names else names.index("no_data") for s in status])
+    if t.size:
+        # one cell per frame, edges half-way between frames (dropped frames leave gaps wide)
+        mid = 0.5 * (t[1:] + t[:-1])
+        edges = np.concatenate([[t[0] - dt / 2], mid, [t[-1] + dt / 2]])
+        ax3.pcolormesh(
+            edges, [0.0, 1.0], codes[None, :], cmap=ListedColormap(list(STATUS_COLOURS.values())),
+            vmin=-0.5, vmax=len(names) - 0.5, shading="flat",
+        )  # fmt: skip
+    patches = [
+        Patch(color=c, label=f"{n.replace('_', ' ')}: {int(np.sum(codes == k))}")
+        for k, (n, c) in enumerate(STATUS_COLOURS.items())
+    ]
     ax3.set_yticks([])
     ax3.set_ylim(0, 1)
     ax3.set_ylabel("Status")

@@ -57,7 +57,7 @@ def image_html(png: bytes, alt: str, caption: str = "") -> str:
     return img
 
 
-def _cell(v: Any) -> tuple[str, bool]:
+def _cell(v: Any, exact: bool = False) -> tuple[str, bool]:
     if isinstance(v, bool) or v is None:
         return html.escape(str(v)), False
     if isinstance(v, int):
@@ -65,17 +65,20 @@ def _cell(v: Any) -> tuple[str, bool]:
     if isinstance(v, float):
         if not math.isfinite(v):
             return "–", True
+        if exact:
+            return repr(v), True
         return f"{v:.4g}" if abs(v) >= 1e4 or (v != 0 and abs(v) < 1e-3) else f"{v:.3f}", True
     return html.escape(str(v)), False
 
 
-def table_html(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A table; numbers are right-aligned, floats shown with 3 decimals (or 4 digits)."""
+def table_html(header: Sequence[str], rows: Sequence[Sequence[Any]], *, exact: bool = False) -> str:
+    """A table; numbers are right-aligned, floats shown with 3 decimals (or 4 digits), or
+    in full with ``exact`` (configuration values)."""
     out = ["<table>", "<tr>" + "".join(f"<th>{html.escape(str(h))}</th>" for h in header) + "</tr>"]
     for row in rows:
         cells = []
         for v in row:
-            text, num = _cell(v)
+            text, num = _cell(v, exact)
             cells.append(f'<td class="num">{text}</td>' if num else f"<td>{text}</td>")
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</table>")
@@ -101,7 +104,7 @@ def mapping_table_html(d: Mapping[str, Any], key_title: str = "key") -> str:
     rows = flatten(d)
     if not rows:
         return '<p class="note">(empty)</p>'
-    return table_html([key_title, "value"], rows)
+    return table_html([key_title, "value"], rows, exact=True)
 
 
 def _section_html(s: Section) -> str:

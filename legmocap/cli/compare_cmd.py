@@ -63,7 +63,8 @@ def cycle_option(ctx: click.Context, param: click.Parameter, value: str) -> str:
     multiple=True,
     required=True,
     type=click.Path(dir_okay=False),
-    help="Reference file (.mot/.sto, .trc, .c3d, AnyMoCap .txt/.csv, angle .csv); "
+    help="Reference file (.mot/.sto, .trc, .c3d, AnyMoCap .txt/.csv, angle .csv, "
+    "simulation truth .npz); "
     "one per RESULT, in the same order.",
 )
 @click.option(
@@ -77,7 +78,9 @@ def cycle_option(ctx: click.Context, param: click.Parameter, value: str) -> str:
     help="knee10: from knee flexion rising above 10 deg to falling below (kneeN: N deg); "
     "whole: the whole common span.",
 )
-@click.option("--offset", "offset_s", type=float, help="Add S seconds to the reference's times.")
+@click.option(
+    "--offset", "offset_s", type=float, metavar="S", help="Add S seconds to the reference's times."
+)
 @click.option(
     "--align",
     type=click.Choice(["timestamps", "xcorr"]),

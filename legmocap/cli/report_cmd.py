@@ -15,7 +15,7 @@ from legmocap.errors import LegmocapError
     "--reference",
     "-r",
     type=click.Path(dir_okay=False),
-    help="Reference kinematics (.mot/.sto, .trc, .c3d, AnyMoCap, angle .csv) to plot against.",
+    help="Reference kinematics (.mot/.sto, .trc, .c3d, AnyMoCap, angle .csv, truth .npz).",
 )
 @click.option(
     "-o",
@@ -30,7 +30,9 @@ from legmocap.errors import LegmocapError
     "--cycle", default="knee10", show_default=True, callback=cycle_option,
     help="Cycle of the comparison: knee10 (kneeN) or whole.",
 )  # fmt: skip
-@click.option("--offset", "offset_s", type=float, help="Add S seconds to the reference's times.")
+@click.option(
+    "--offset", "offset_s", type=float, metavar="S", help="Add S seconds to the reference's times."
+)
 @click.option(
     "--align", type=click.Choice(["timestamps", "xcorr"]), default="timestamps",
     show_default=True, help="xcorr: find the clock offset from knee flexion.",

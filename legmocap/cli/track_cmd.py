@@ -41,7 +41,6 @@ def track(
     import dataclasses
 
     from legmocap.config import Config
-    from legmocap.errors import LegmocapError
     from legmocap.pipeline.track import TrialSummary, track_session
 
     obj = ctx.obj or {}
@@ -67,17 +66,11 @@ def track(
             bar.close()  # type: ignore[attr-defined]
 
     summaries: list[TrialSummary] = []
-    try:
+    try:  # a LegmocapError becomes one line and exit code 1 in the command group
         out = track_session(
             session, model_path, out_path, config, trials=list(trials) or None,
             progress=progress, initial_pose=initial_pose, summaries=summaries,
         )  # fmt: skip
-    except LegmocapError as exc:
-        if obj.get("debug"):
-            raise
-        from legmocap.cli.main import _fail
-
-        raise click.exceptions.Exit(_fail(exc)) from None
     finally:
         for bar in bars.values():
             bar.close()  # type: ignore[attr-defined]

@@ -93,7 +93,7 @@ def read_c3d(path: str | Path) -> C3dData:
         raise FormatError(f"{path}: no such C3D file")
     try:
         c = ezc3d.c3d(str(path))
-    except Exception as exc:  # noqa: BLE001 - ezc3d raises plain RuntimeError/IOError
+    except (RuntimeError, OSError, ValueError) as exc:
         raise FormatError(f"{path}: not a readable C3D file ({exc})") from None
     point = c["parameters"]["POINT"]
     units = (point["UNITS"]["value"] or ["mm"])[0].strip().lower()

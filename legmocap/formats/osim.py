@@ -334,7 +334,7 @@ def surface_mesh(points_m: np.ndarray, normals: np.ndarray | None) -> tuple[np.n
             v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
             if len(f) >= 4 and np.all(np.isfinite(v)):
                 return v, f
-        except Exception as exc:  # noqa: BLE001 - any reconstruction failure -> hull
+        except (ImportError, RuntimeError, ValueError) as exc:
             _log.debug("Poisson reconstruction failed (%s); using the convex hull", exc)
     from scipy.spatial import ConvexHull
 

@@ -55,10 +55,12 @@ def lab_frame_from_tracking(
 ) -> np.ndarray:
     """The export lab frame ``T_lab_camera`` (4, 4) of a trial.
 
-    floor_plane : (4,) [nx, ny, nz, d] with n.x + d = 0 in the camera frame, n pointing up
-    (NaN when no floor was found: the pelvis Y axis then gives up, and the origin stays at
-    the pelvis height, with a warning); poses_camera : (T, 4, 4, 4) segment poses
-    ``T_camera_segment`` (segment 0 = pelvis, columns = ISB axes X anterior, Y up, Z right);
+    floor_plane : (4,) [nx, ny, nz, d] with n.x + d = 0 in the camera frame, n pointing up;
+        trusted (a pelvis pointing the other way only logs a warning). When it is NaN (no
+        floor found) the pelvis Y axis gives up and the origin stays at the pelvis height,
+        with a warning.
+    poses_camera : (T, 4, 4, 4) segment poses ``T_camera_segment`` (segment 0 = pelvis,
+        columns = ISB axes X anterior, Y up, Z right).
     tracked : (T,) bool; n_frames : how many of the first tracked frames to average.
     """
     poses_camera = np.asarray(poses_camera, float)
@@ -76,8 +78,10 @@ def lab_frame_from_tracking(
         scale = np.linalg.norm(plane[:3])
         n, d = plane[:3] / scale, plane[3] / scale
         if n @ pelvis[:, :3, 1].mean(axis=0) < 0:
-            _log.warning("lab frame: floor normal points away from the pelvis; flipped it")
-            n, d = -n, -d
+            # The floor normal points up by contract; a pelvis whose Y axis points down is
+            # a tracking failure, which the exports then show instead of hiding it.
+            _log.warning("lab frame: the pelvis Y axis points below the floor plane "
+                         "(is the tracked pose upside down?)")  # fmt: skip
         origin = origin - (n @ origin + d) * n
     else:
         _log.warning("lab frame: no floor plane; using the pelvis Y axis as vertical")

@@ -52,6 +52,7 @@ class TrialSpec:
     session: Path
     config: Config
     reference: Path | None = None
+    error: str = ""  # set when the trial cannot run at all (e.g. its session is unreadable)
 
     @property
     def key(self) -> str:
@@ -188,14 +189,14 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
         references = entry.get("references", {})
         wanted = entry.get("trials")
         by_session: dict[str, Path] = {}
+        unreadable: dict[str, str] = {}  # session -> error, when its trials cannot be listed
         if check_trials:
             for session in sessions:
                 try:
                     names = _session_trials(session)
                 except (FormatError, OSError) as exc:
-                    # a corrupted session is reported per trial at run time, not here
-                    if wanted is None:
-                        raise FormatError(f"{where}: cannot list trials: {exc}") from None
+                    # a corrupted session is reported as a failed trial, not a failed study
+                    unreadable[str(session)] = str(exc).splitlines()[0] or type(exc).__name__
                     names = []
                 for name in names:
                     by_session.setdefault(name, session)
@@ -207,7 +208,15 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
             names = list(wanted)
         trials = []
         for name in names:
-            session = by_session.get(name, sessions[0])
+            if name in by_session or not check_trials:
+                session = by_session.get(name, sessions[0])
+            elif unreadable:  # maybe in the unreadable session: fails there, at run time
+                session = Path(next(iter(unreadable)))
+            else:
+                raise FormatError(
+                    f"{where}: no trial {name!r} in its sessions "
+                    f"(trials: {', '.join(sorted(by_session)) or 'none'})"
+                )
             table = merge_tables(subject_table, trial_config.get(name, {}))
             try:
                 cfg = config_from_dict(table)
@@ -218,6 +227,13 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
             if ref_path is not None and not ref_path.exists():
                 raise FormatError(f"{where}: reference of trial {name} not found: {ref_path}")
             trials.append(TrialSpec(sid, name, session, cfg, ref_path))
+        if wanted is None:
+            # trials of an unreadable session are unknown: one failed entry per session
+            for session_name, error in unreadable.items():
+                session = Path(session_name)
+                trials.append(
+                    TrialSpec(sid, session.name, session, subject_config, error=error)
+                )
         unknown_cfg = sorted(set(trial_config) - set(names))
         if unknown_cfg:
             raise FormatError(f"{where}: trial_config for unknown trial {unknown_cfg[0]!r}")

@@ -15,8 +15,9 @@ so far and the tracker's state are saved in a sidecar ``<out>.partial`` (written
 atomically). A later run with the same session (sha256), model (sha256), configuration,
 trials and initial pose continues where the last checkpoint stopped, and gives the same
 result as an uninterrupted run; any mismatch discards the sidecar. The tracker's state is
-taken with its ``get_state()`` / ``set_state()`` methods when it has them, by pickling it
-otherwise; a tracker that can be neither restarts the interrupted trial from its start.
+taken with its ``get_state()`` / ``set_state()`` methods when it has them, otherwise as its
+attributes except those its constructor rebuilds (model, config, intrinsics, index,
+initial_q); a tracker whose state cannot be saved restarts an interrupted trial.
 """
 
 from __future__ import annotations
@@ -175,22 +176,38 @@ def _empty_arrays(n: int) -> dict[str, np.ndarray]:
     return {k: np.full((n, *shape), fill, dtype) for k, (shape, dtype, fill) in _PER_FRAME.items()}
 
 
+#: tracker attributes rebuilt by its constructor from (model, config, intrinsics,
+#: initial_q): left out of the checkpointed state
+_CONSTRUCTOR_ATTRS = frozenset({"model", "config", "intrinsics", "index", "initial_q"})
+_MAX_STATE_BYTES = 16 << 20
+
+
 def _tracker_state(tracker: Any) -> bytes | None:
+    """The tracker's mutable state as bytes (``get_state()``, else its attributes but
+    those its constructor rebuilds), or None when it cannot be saved."""
     try:
         if hasattr(tracker, "get_state") and hasattr(tracker, "set_state"):
-            return pickle.dumps(tracker.get_state(), protocol=pickle.HIGHEST_PROTOCOL)
-        return pickle.dumps(tracker, protocol=pickle.HIGHEST_PROTOCOL)
-    except Exception as exc:  # noqa: BLE001 - any pickling failure means "no state"
+            state = tracker.get_state()
+        else:
+            state = {k: v for k, v in vars(tracker).items() if k not in _CONSTRUCTOR_ATTRS}
+        data = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:  # noqa: BLE001 - any failure means "no state"
         log.debug("tracker state cannot be saved (%s): checkpoints at trial ends only", exc)
         return None
+    if len(data) > _MAX_STATE_BYTES:
+        log.debug("tracker state is %d bytes: checkpoints at trial ends only", len(data))
+        return None
+    return data
 
 
 def _restore_tracker(tracker: Any, state: bytes) -> Any:
+    """A freshly constructed tracker with the saved state put back."""
     obj = pickle.loads(state)  # noqa: S301 - our own sidecar, validated by hashes
     if hasattr(tracker, "get_state") and hasattr(tracker, "set_state"):
         tracker.set_state(obj)
-        return tracker
-    return obj
+    else:
+        vars(tracker).update(obj)
+    return tracker
 
 
 def _write_partial(path: Path, key: str, done: dict[str, dict]) -> None:

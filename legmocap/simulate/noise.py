@@ -55,14 +55,14 @@ def add_axial_noise(
     return out
 
 
-def _neighbour_stack(z: np.ndarray) -> np.ndarray:
-    """The 8 neighbours of every pixel, (8, H, W) (edge pixels repeat the border)."""
-    p = np.pad(z, 1, mode="edge")
+def _shift(z: np.ndarray, dy: int, dx: int, fill: float) -> np.ndarray:
+    """z shifted so that out[y, x] = z[y + dy, x + dx] (fill outside)."""
+    out = np.full_like(z, fill)
     h, w = z.shape
-    return np.stack(
-        [p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)
-         if (dy, dx) != (0, 0)]
-    )  # fmt: skip
+    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
+    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
+    out[yd, xd] = z[ys, xs]
+    return out
 
 
 def add_flying_pixels(
@@ -84,24 +84,32 @@ def add_flying_pixels(
     the real rule is not simulated).
     """
     z = np.where(z_m > 0, z_m, 8.0)
-    nb = _neighbour_stack(z)
-    four = nb[[1, 3, 4, 6]]
-    diff = four - z[None]
-    k = np.argmax(np.abs(diff), axis=0)
-    far = np.take_along_axis(four, k[None], 0)[0]
-    edge = (np.abs(far - z) > jump_m) & (z_m > 0)
-    mix = edge & (rng.random(z.shape) < probability)
-    w = rng.random(z.shape)
+    far = z.copy()
+    best = np.zeros_like(z)
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nb = _shift(z, dy, dx, np.nan)
+        d = np.abs(nb - z)
+        better = d > best  # NaN compares False
+        best[better] = d[better]
+        far[better] = nb[better]
+    edge = (best > jump_m) & (z_m > 0)
+    ys, xs = np.nonzero(edge)
+    pick = rng.random(len(ys)) < probability
+    ys, xs = ys[pick], xs[pick]
+    w = rng.random(len(ys))
     out = z_m.copy()
-    mixed = np.where(far < 7.9, w * z + (1 - w) * far, z)
-    out[mix] = mixed[mix]
-    if edge_filter:
-        zz = np.where(out > 0, out, 8.0)
-        nb = _neighbour_stack(zz)
-        lo, hi = np.minimum(nb.min(0), zz), np.maximum(nb.max(0), zz)
-        reject = (zz - lo > 0.05) & (hi - zz > 0.03) & (hi - lo > 0.1) & (out > 0)
-        reject &= rng.random(z.shape) < filter_efficiency
-        out[reject] = 0.0
+    fz = far[ys, xs]
+    ok = fz < 7.9
+    ys, xs, w, fz = ys[ok], xs[ok], w[ok], fz[ok]
+    out[ys, xs] = w * z[ys, xs] + (1 - w) * fz
+    if edge_filter and len(ys):
+        zz = np.pad(np.where(out > 0, out, 8.0), 1, mode="edge")
+        win = np.stack([zz[ys + 1 + dy, xs + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+        lo, hi = win.min(0), win.max(0)
+        v = out[ys, xs]
+        reject = (v - lo > 0.05) & (hi - v > 0.03) & (hi - lo > 0.1)
+        reject &= rng.random(len(ys)) < filter_efficiency
+        out[ys[reject], xs[reject]] = 0.0
     return out
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "Renderer",
 ]
 
+_BASE_RAYS: list = []  # (pixel_rays array, its (H, W, 3) directions), cached
 FLOOR_LABEL = 5
 WALL_LABEL = 6
 NO_HIT = -1
@@ -75,12 +76,17 @@ def default_camera_pose(
 class RenderResult:
     """One rendered image: z_m (H, W) float64 (0 = no hit), normals (H, W, 3) camera frame
     (facing the camera), label (H, W) int8 (body segment id 0-4, FLOOR_LABEL, WALL_LABEL,
-    NO_HIT), points_m (H, W, 3) the hit points in the camera frame."""
+    NO_HIT), directions (H, W, 3) the rays (z component 1)."""
 
     z_m: np.ndarray
     normals: np.ndarray
     label: np.ndarray
-    points_m: np.ndarray
+    directions: np.ndarray
+
+    @property
+    def points_m(self) -> np.ndarray:
+        """(H, W, 3) hit points in the camera frame (0 where there is no hit)."""
+        return self.z_m[..., None] * self.directions
 
 
 class Renderer:
@@ -131,9 +137,11 @@ class Renderer:
     def rays(self, jitter: np.ndarray | None = None) -> np.ndarray:
         """(H, W, 3) ray directions (x/z, y/z, 1), optionally shifted by jitter (H, W, 2)."""
         r = self.intrinsics.pixel_rays()
-        if jitter is not None:
-            r = r + jitter
-        return np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=-1)
+        if jitter is None:
+            if not _BASE_RAYS or _BASE_RAYS[0][0] is not r:
+                _BASE_RAYS[:] = [(r, np.concatenate([r, np.ones(r.shape[:2] + (1,))], axis=-1))]
+            return _BASE_RAYS[0][1]
+        return np.concatenate([r + jitter, np.ones(r.shape[:2] + (1,))], axis=-1)
 
     def cast(self, directions: np.ndarray, room: RenderResult | None = None) -> RenderResult:
         """Cast rays from the camera centre along directions (H, W, 3) with z component 1.
@@ -174,11 +182,16 @@ class Renderer:
                 nw = normals[v0:v1, u0:u1]
                 nw[hit] = nb[hit]
                 label[v0:v1, u0:u1][hit] = self.tri_labels[pid[hit]]
-        hit = np.isfinite(z)
-        flip = np.sum(normals * directions, axis=-1) > 0
-        normals[flip] *= -1
-        z = np.where(hit, z, 0.0)  # z component of every direction is 1: t is the depth
-        return RenderResult(z, normals, label, z[..., None] * directions)
+        if room is None:
+            flip = np.einsum("hwi,hwi->hw", normals, directions) > 0
+            normals[flip] *= -1
+        else:  # the room's normals face the camera already; only the body window can flip
+            u0, u1, v0, v1 = self.window
+            nw = normals[v0:v1, u0:u1]
+            flip = np.einsum("hwi,hwi->hw", nw, directions[v0:v1, u0:u1]) > 0
+            nw[flip] *= -1
+        z[~np.isfinite(z)] = 0.0  # z component of every direction is 1: t is the depth
+        return RenderResult(z, normals, label, directions)
 
 def body_to_camera(T_body_camera: np.ndarray) -> np.ndarray:
     """``T_camera_body`` from ``T_body_camera``."""

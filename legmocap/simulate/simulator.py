@@ -235,7 +235,7 @@ class TrialSimulator:
         b = np.take_along_axis(stack, ((pick + 1) % 3)[None], 0)[0]
         mixed = np.where((a > 0) & (b > 0), w * a + (1 - w) * b, a)
         z = np.where(moving, mixed, res.z_m)
-        return RenderResult(z, res.normals, res.label, res.points_m)
+        return RenderResult(z, res.normals, res.label, res.directions)
 
     def _multipath(self, res: RenderResult, ren: Renderer) -> RenderResult:
         """Positive bias A exp(-d / L) where a surface is within d of another one that faces
@@ -247,7 +247,7 @@ class TrialSimulator:
         fx = self.effects
         v = ren.vertices_camera
         u0, u1, v0, v1 = ren.window
-        pts = res.points_m[v0:v1, u0:u1].reshape(-1, 3)
+        pts = (res.z_m[v0:v1, u0:u1, None] * res.directions[v0:v1, u0:u1]).reshape(-1, 3)
         lab = res.label[v0:v1, u0:u1].reshape(-1)
         body_px = (lab >= 0) & (lab <= 4)
         d = np.full(len(lab), np.inf)
@@ -268,7 +268,7 @@ class TrialSimulator:
             v1 - v0, u1 - u0
         )
         z = np.where(res.z_m > 0, res.z_m + bias, res.z_m)
-        return RenderResult(z, res.normals, res.label, res.points_m)
+        return RenderResult(z, res.normals, res.label, res.directions)
 
     def render(self, i: int) -> np.ndarray:
         """Frame i as the sensor would deliver it: (H, W) uint16 depth units."""
@@ -288,8 +288,8 @@ class TrialSimulator:
                 ),
                 0.0,
             )
-        if fx.axial_noise:
-            z = noise.add_axial_noise(z, theta, rng)
+        if fx.grazing_dropout:
+            z = noise.grazing_dropout(z, theta, rng, fx.grazing_start_deg, fx.grazing_full_deg)
         if fx.flying_pixels:
             z = noise.add_flying_pixels(
                 z,
@@ -298,8 +298,8 @@ class TrialSimulator:
                 edge_filter=fx.edge_filter,
                 filter_efficiency=fx.edge_filter_efficiency,
             )
-        if fx.grazing_dropout:
-            z = noise.grazing_dropout(z, theta, rng, fx.grazing_start_deg, fx.grazing_full_deg)
+        if fx.axial_noise:
+            z = noise.add_axial_noise(z, theta, rng)
         lo, hi = (fx.min_depth_m, fx.max_depth_m) if fx.range_clip else (None, None)
         return noise.to_depth_units(z, intr.depth_scale, lo, hi)
 

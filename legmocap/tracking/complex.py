@@ -25,8 +25,8 @@ from legmocap.geometry.rotations import euler_zxy, matrix_to_rotvec, make_transf
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.chain import ChainState, chain_state, continuous_rotvec
 from legmocap.tracking.closest import ModelIndex
-from legmocap.tracking.lm import SolveResult, fit_stats
-from legmocap.tracking.terms import FrameData, correspondences, data_to_model
+from legmocap.tracking.lm import FitStats, SolveResult, fit_stats
+from legmocap.tracking.terms import FrameData, correspondences, data_to_model, model_to_data
 
 __all__ = ["solve_complex", "q_to_full", "full_to_q", "complex_objective"]
 
@@ -165,5 +165,9 @@ def solve_complex(
     q = full_to_q(model, X[int(np.argmin(f))], q0)
     state: ChainState = chain_state(model, q)
     dt = data_to_model(state, index, frame.points, config)
-    stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.max_correspondence_m)
+    stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
+    _, _, _, rms, (n_expl, n_test) = model_to_data(state, index, frame, intrinsics, config)
+    if n_test >= 20:
+        stats = FitStats(stats.rmse_m, n_expl / n_test, stats.segment_rmse_m,
+                         stats.segment_inliers, rms)  # fmt: skip
     return SolveResult(q=q, converged=converged, iterations=evals, stats=stats)

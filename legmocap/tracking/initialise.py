@@ -71,29 +71,102 @@ def _q_from_rigid(model: ArticulatedModel, T_cam_scan: np.ndarray) -> np.ndarray
     return q
 
 
-def global_hypotheses(model: ArticulatedModel, points: np.ndarray, n_angles: int) -> list[np.ndarray]:
-    """Rigid placements of the scan-pose model on the cloud (see module docstring)."""
-    mp, mn = _model_scan_points(model)
+def global_hypotheses(
+    model: ArticulatedModel,
+    index: ModelIndex,
+    frame: FrameData,
+    intrinsics: CameraIntrinsics,
+    n_angles: int,
+    n_keep: int = 32,
+    per_rotation: int = 2,
+    up: np.ndarray | None = None,
+) -> list[np.ndarray]:
+    """Rigid placements of the scan-pose model on the cloud, best first.
+
+    Rotations: the model's long axis (foot to pelvis at the scan pose) on the camera's up
+    direction when it is known (``up``, the floor normal), otherwise on the cloud's principal
+    axis both ways and tilted by +-12 deg about two axes (the cloud may lean, and may hold
+    the whole body); each turned to ``n_angles`` angles about that axis. Translations: a grid along the cloud's long axis and across the image
+    around the centroid (the cloud may hold the whole body), the depth of each set so the
+    model's camera-facing points sit on the observed depth. Each placement is scored by
+    the fraction of its visible points the depth image confirms minus the fraction that
+    falls on background (free space), without any ICP; the best ``per_rotation`` of each
+    rotation compete and the best ``n_keep`` are returned.
+    """
+    pts, nrm = [], []
+    for k, seg in enumerate(model.segments):
+        sel = index.sample_idx[k]
+        T = seg.T_scan_segment
+        pts.append(seg.points_m[sel] @ T[:3, :3].T + T[:3, 3])
+        nrm.append(seg.normals[sel] @ T[:3, :3].T)
+    mp, mn = np.concatenate(pts), np.concatenate(nrm)
     cm = mp.mean(0)
-    axis_m = _principal_axis(mp)
+    foot = model.segments[3].T_scan_segment[:3, 3]
+    axis_m = unit(model.segments[0].T_scan_segment[:3, 3] - foot)
+    points = frame.points
     cd = points.mean(0)
-    axis_d = _principal_axis(points)
-    out = []
-    for sign in (1.0, -1.0):
-        R_align = _rotation_between(axis_m, sign * axis_d)
+    view = unit(cd)
+    if up is not None:
+        axes = [unit(np.asarray(up, float))]
+    else:
+        a = _principal_axis(points)
+        b = unit(np.cross(a, view))
+        axes = []
+        for sign in (1.0, -1.0):
+            axes.append(sign * a)
+            for tilt_axis in (b, unit(np.cross(a, b))):
+                for t in (-12.0, 12.0):
+                    axes.append(axis_angle_matrix(tilt_axis, np.radians(t)) @ (sign * a))
+    axis_d = axes[0]
+    across = unit(np.cross(axis_d, view))
+    offsets = np.array([a * axis_d + b * across for a in np.arange(-0.6, 0.61, 0.05)
+                        for b in np.arange(-0.2, 0.21, 0.05)])  # fmt: skip
+    depth, fg = frame.depth_m, frame.foreground
+    scored: list[tuple[float, np.ndarray]] = []
+    for axis_up in axes:
+        R_align = _rotation_between(axis_m, axis_up)
         for k in range(n_angles):
-            R = axis_angle_matrix(axis_d, 2 * np.pi * k / n_angles) @ R_align
-            t = cd - R @ cm
-            for _ in range(2):  # centre the camera-facing side on the data
-                x = mp @ R.T + t
-                front = np.einsum("ij,ij->i", mn @ R.T, x) < 0
-                if front.sum() < 10:
-                    break
-                t = t + cd - x[front].mean(0)
-            out.append(_q_from_rigid(model, make_transform(R, t)))
+            R = axis_angle_matrix(axis_up, 2 * np.pi * k / n_angles) @ R_align
+            x0 = (mp - cm) @ R.T + cd
+            front = (mn @ R.T) @ view < -0.2
+            if front.sum() < 10:
+                continue
+            xs = x0[front][None] + offsets[:, None, :]  # (O, P, 3)
+            if depth is None or fg is None:
+                scored += [(0.0, make_transform(R, cd - R @ cm + o)) for o in offsets]
+                continue
+            for _ in range(2):  # put the visible side on the observed depth
+                score, shift = _placement_score(xs, depth, fg, intrinsics)
+                xs = xs + shift[:, None, None] * view
+            score, _ = _placement_score(xs, depth, fg, intrinsics)
+            t_all = xs.mean(1) - x0[front].mean(0) + cd - R @ cm
+            for j in np.argsort(-score)[:per_rotation]:  # keep the hypotheses diverse
+                scored.append((float(score[j]), make_transform(R, t_all[j])))
+    scored.sort(key=lambda st: -st[0])
+    out = [_q_from_rigid(model, T) for _, T in scored[:n_keep]]
     # the scan frame may be the camera frame (e.g. a scan made with the same sensor)
     out.append(model.q_scan.copy())
     return out
+
+
+def _placement_score(xs: np.ndarray, depth: np.ndarray, fg: np.ndarray,
+                     intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per placement (O, P, 3): confirmed minus free-space fraction, and the depth shift
+    (median observed - model depth over foreground pixels)."""
+    z = np.maximum(xs[..., 2], 1e-3)
+    u = np.round(intrinsics.fx * xs[..., 0] / z + intrinsics.cx).astype(int)
+    v = np.round(intrinsics.fy * xs[..., 1] / z + intrinsics.cy).astype(int)
+    H, W = depth.shape
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    uc, vc = np.clip(u, 0, W - 1), np.clip(v, 0, H - 1)
+    d = np.where(inside, depth[vc, uc], 0.0)
+    f = inside & fg[vc, uc]
+    diff = np.where(f, d - z, 0.0)
+    shift = diff.sum(1) / np.maximum(f.sum(1), 1)
+    confirmed = f & (np.abs(d - z) < 0.05)
+    free = (~inside) | (~f & (d > z + 0.05))
+    n = xs.shape[1]
+    return (confirmed.sum(1) - free.sum(1)) / n, shift
 
 
 def local_hypotheses(q_last: np.ndarray, q_pred: np.ndarray | None, points: np.ndarray,
@@ -145,8 +218,12 @@ def initialise(
     config: TrackConfig,
     intrinsics: CameraIntrinsics,
     initial_q: np.ndarray | None = None,
+    up: np.ndarray | None = None,
 ) -> SolveResult:
-    """Pose of a first (or lost) frame by global registration; see module docstring."""
+    """Pose of a first (or lost) frame by global registration; see module docstring.
+
+    up : (3,) the camera-frame up direction (floor normal) when known.
+    """
     full_iters = max(config.max_iterations, 30)
     if initial_q is not None:
         res = solve_lm(model, index, frame, initial_q, config, intrinsics,
@@ -162,7 +239,9 @@ def initialise(
         frame.crop_origin,
     )
     rigid = []
-    for q in global_hypotheses(model, frame.points, max(config.init_hypotheses, 1)):
+    hyps = global_hypotheses(model, index, frame, intrinsics, max(config.init_hypotheses, 1),
+                             up=up)  # fmt: skip
+    for q in hyps:
         r = solve_lm(model, index, sub, q, config, intrinsics, free=PELVIS_ONLY,
                      max_iterations=12)  # fmt: skip
         rigid.append(r)

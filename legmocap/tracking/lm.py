@@ -28,7 +28,16 @@ _STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 8)
 
 @dataclass(frozen=True)
 class FitStats:
-    """Quality of a fit: RMS distance of inliers, inlier fraction, per segment."""
+    """Quality of a fit.
+
+    rmse_m : RMS distance of the data inliers (matched within ``inlier_distance_m``);
+    inlier_ratio : the coverage, the fraction of the model points that should be seen
+    (camera-facing, not hidden behind nearer foreground) which the observed depth confirms
+    within ``inlier_distance_m`` (the fraction of data inliers when there is no depth
+    image); this stays meaningful when the cloud holds more than the leg (trunk, other leg).
+    segment_rmse_m, segment_inliers : per segment; free_space_rms_m : RMS visibility
+    violation of the model points.
+    """
 
     rmse_m: float
     inlier_ratio: float
@@ -93,16 +102,19 @@ def solve_lm(
     for it in range(1, iters + 1):
         state = chain_state(model, q)
         dt = data_to_model(state, index, frame.points, config)
-        stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.max_correspondence_m)
+        stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
         scale = max(dt.weight_sum, 1.0)
         H, g = dt.H.copy(), dt.g.copy()
+        Hm, gm, n_checked, rms, (n_expl, n_test) = model_to_data(
+            state, index, frame, intrinsics, config
+        )
         if use_model_to_data and config.free_space_weight > 0:
-            Hm, gm, n_checked, rms = model_to_data(state, index, frame, intrinsics, config)
             k = config.free_space_weight * scale / max(n_checked, 1)
             H += k * Hm
             g += k * gm
-            stats = FitStats(stats.rmse_m, stats.inlier_ratio, stats.segment_rmse_m,
-                             stats.segment_inliers, rms)  # fmt: skip
+        coverage = n_expl / n_test if n_test >= 20 else stats.inlier_ratio
+        stats = FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
+                         rms)  # fmt: skip
         Ap, rp, wp = prior_rows(q, q_pred, config, scale)
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])

@@ -207,13 +207,15 @@ def model_to_data(
     frame: FrameData,
     intrinsics: CameraIntrinsics,
     config: TrackConfig,
-) -> tuple[np.ndarray, np.ndarray, int, float]:
+) -> tuple[np.ndarray, np.ndarray, int, float, tuple[int, int]]:
     """Normal equations of the free-space and silhouette rows (unit weights per row; the
-    caller scales them). Returns (H, g, n_checked, rms_m): n_checked model points were
-    tested; rms_m is the RMS violation over them.
+    caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested)):
+    n_checked model points faced the camera; rms_m is the RMS violation over them; of the
+    n_tested that project onto a reading and are not hidden behind nearer foreground,
+    n_explained lie within ``inlier_distance_m`` of the observed depth (the coverage).
     """
     if frame.depth_m is None or frame.foreground is None:
-        return np.zeros((11, 11)), np.zeros(11), 0, 0.0
+        return np.zeros((11, 11)), np.zeros(11), 0, 0.0, (0, 0)
     xs, segs = [], []
     for k, si in enumerate(index.segments):
         sel = index.sample_idx[k]
@@ -229,7 +231,7 @@ def model_to_data(
     keep = x[:, 2] > 0.1
     x, s = x[keep], s[keep]
     if len(x) == 0:
-        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0
+        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, (0, 0)
     u, v = intrinsics.project(x)
     ui = np.round(u).astype(int)
     vi = np.round(v).astype(int)
@@ -240,6 +242,11 @@ def model_to_data(
     fg = frame.foreground[vi, ui]
     z = x[:, 2]
     tau = config.free_space_margin_m
+    # coverage: visible model points confirmed by the observed depth at their pixel
+    occluded = fg & (d > 0) & (d < z - max(tau, config.inlier_distance_m))
+    tested = (d > 0) & ~occluded
+    explained = fg & (np.abs(z - d) <= max(tau, config.inlier_distance_m))
+    cover = (int(explained.sum()), int(tested.sum()))
     xs_, ss_, Ds_, rs_ = [], [], [], []
     # (a) in front of the observed foreground surface: push back along the optical axis
     front = fg & (d > 0) & (z < d - tau)
@@ -275,14 +282,14 @@ def model_to_data(
             Ds_.append(Dd)
             rs_.append(rr_)
     if not rs_:
-        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0
+        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, cover
     r = np.concatenate(rs_)
     w = robust_weights(r, config.robust_kernel, config.robust_scale_m)
     H = np.zeros((11, 11))
     g = np.zeros(11)
     _accumulate(state, np.concatenate(xs_), np.concatenate(ss_), np.concatenate(Ds_), r, w, H, g)
     rms = float(np.sqrt(np.sum(r**2) / max(n_checked, 1)))
-    return normal_equations(H), g, n_checked, rms
+    return normal_equations(H), g, n_checked, rms, cover
 
 
 def prior_rows(

@@ -72,7 +72,9 @@ class Tracker:
     ----------
     model : the subject's ArticulatedModel; config : TrackConfig; intrinsics : the depth
     camera (to project model points for the visibility terms); initial_q : (11,) optional
-    first pose (tried first, kept when it fits).
+    first pose (tried first, kept when it fits); floor_plane : (4,) ``[n, d]`` with n up in
+    the camera frame (``FrameProcessor.floor_plane``), optional: it tells the first-frame
+    search which way is up (without it the search is wider and slower).
     """
 
     def __init__(
@@ -81,6 +83,8 @@ class Tracker:
         config: TrackConfig,
         intrinsics: CameraIntrinsics,
         initial_q: np.ndarray | None = None,
+        *,
+        floor_plane: np.ndarray | None = None,
     ) -> None:
         if len(model.segments) != 4:
             raise TrackingError(f"model {model.subject_id!r}: expected 4 segments, got {len(model.segments)}")
@@ -92,6 +96,11 @@ class Tracker:
         self.config = config
         self.intrinsics = intrinsics
         self.initial_q = initial_q
+        self.up = None
+        if floor_plane is not None and np.all(np.isfinite(floor_plane)):
+            n = np.asarray(floor_plane, float)[:3]
+            if np.linalg.norm(n) > 0:
+                self.up = n / np.linalg.norm(n)
         self.index = model_index(
             model,
             method=config.closest_points,
@@ -142,9 +151,10 @@ class Tracker:
             return self._empty(time_s, "no_data")
         frame = frame_data(cloud, self.config, self._rng)
         status = "tracked"
-        if not self._initialised:
-            res = initialise(self.model, self.index, frame, self.config, self.intrinsics,
-                             self.initial_q)  # fmt: skip
+        if not self._good:  # first frame, or nothing good yet: global registration
+            initial = None if self._initialised else self.initial_q
+            res = initialise(self.model, self.index, frame, self.config, self.intrinsics, initial,
+                             up=self.up)  # fmt: skip
             self._initialised = True
         else:
             q_pred, use_prior = self.predict(time_s)
@@ -158,8 +168,6 @@ class Tracker:
                       res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
             return self._fit(res, "failed", time_s, keep_q=False)
         self._failures = 0
-        if status == "reinitialised" and not self._good:
-            status = "tracked"
         if self._good:
             res = SolveResult(
                 q=np.concatenate([res.q[:3], _continuous(res.q[3:6], self._good[-1][1][3:6]),
@@ -183,7 +191,7 @@ class Tracker:
             best = best_of(results)
             if self._ok(best):
                 return best
-        results.append(initialise(self.model, self.index, frame, cfg, self.intrinsics))
+        results.append(initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up))
         return best_of(results)
 
     def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool) -> FrameFit:

@@ -1,17 +1,24 @@
 """numba kernels of :mod:`legmocap.capture.kinect2.decoder` (same steps, per pixel).
 
 Kept numerically equal to the NumPy pipeline (tests compare them); rows run in parallel.
+Unless ``NUMBA_THREADING_LAYER`` is set, the fork-safe ``workqueue`` layer is chosen: with
+GNU OpenMP a later ``fork()`` (multiprocessing, dask) would abort the process.
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
 
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
+
 H, W = 424, 512
 SUB = 298496
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: NaN checks stay
 
 
 @numba.njit(parallel=True, cache=True)
@@ -70,56 +77,90 @@ def _normalise(a, b, na, nb, n2):
                 n2[f, r, c] = q
 
 
-@numba.njit(parallel=True, cache=True)
-def _bilateral(a, b, gauss, threshold, exp_coef, max_edge, fa, fb, edge_ok):
+def exp_coefficients(exp_coef: float) -> np.ndarray:
+    """Polynomial (degree 6, increasing powers) of exp(-exp_coef x / 8) on [0, 1]; the
+    kernel raises it to the 8th power (error < 1e-6), which vectorises unlike exp."""
+    xs = np.linspace(0.0, 1.0, 200)
+    fit = np.polynomial.chebyshev.Chebyshev.fit(xs, np.exp(-exp_coef / 8.0 * xs), 6)
+    return fit.convert(kind=np.polynomial.Polynomial).coef.astype(np.float32)
+
+
+@numba.njit(parallel=True, cache=True, fastmath=FAST)
+def _bilateral(a, b, gauss, threshold, ec, max_edge, fa, fb, edge_ok):
     na = np.empty_like(a)
     nb = np.empty_like(a)
     n2 = np.empty_like(a)
     _normalise(a, b, na, nb, n2)
     g0 = gauss[1, 1]
+    one = np.float32(1.0)
     for r in numba.prange(H):
-        for c in range(W):
-            if r < 1 or c < 1 or r > H - 2 or c > W - 2:
-                for f in range(3):
+        if r < 1 or r > H - 2:
+            for f in range(3):
+                for c in range(W):
                     fa[f, r, c] = a[f, r, c]
                     fb[f, r, c] = b[f, r, c]
+            for c in range(W):
                 edge_ok[r, c] = True
-                continue
-            ok = True
-            for f in range(3):
-                cna = na[f, r, c]
-                cnb = nb[f, r, c]
-                strong = n2[f, r, c] >= threshold
-                wacc = g0
-                aacc = g0 * a[f, r, c]
-                bacc = g0 * b[f, r, c]
-                dacc = np.float32(0.0)
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        if dy == 0 and dx == 0:
-                            continue
-                        rr = r + dy
+            continue
+        wacc = np.empty(W, np.float32)
+        aacc = np.empty(W, np.float32)
+        bacc = np.empty(W, np.float32)
+        dacc = np.empty(W, np.float32)
+        sc = np.empty(W, np.float32)
+        ok = np.ones(W, np.bool_)
+        for f in range(3):
+            nar = na[f, r]
+            nbr = nb[f, r]
+            n2r = n2[f, r]
+            ar = a[f, r]
+            br = b[f, r]
+            for c in range(W):
+                wacc[c] = g0
+                aacc[c] = g0 * ar[c]
+                bacc[c] = g0 * br[c]
+                dacc[c] = 0.0
+                sc[c] = one if n2r[c] >= threshold else np.float32(0.0)
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    if dy == 0 and dx == 0:
+                        continue
+                    g = gauss[dy + 1, dx + 1]
+                    nao = na[f, r + dy]
+                    nbo = nb[f, r + dy]
+                    n2o = n2[f, r + dy]
+                    ao = a[f, r + dy]
+                    bo = b[f, r + dy]
+                    for c in range(1, W - 1):
                         cc = c + dx
-                        dist = (np.float32(1.0) - (na[f, rr, cc] * cna + nb[f, rr, cc] * cnb)) * (
-                            np.float32(0.5)
-                        )
-                        g = gauss[dy + 1, dx + 1]
-                        if strong:
-                            if n2[f, rr, cc] >= threshold:
-                                w = g * math.exp(-exp_coef * dist)
-                                dacc += dist
-                            else:
-                                w = np.float32(0.0)
-                        else:
-                            w = g
-                            dacc += dist
-                        wacc += w
-                        aacc += w * a[f, rr, cc]
-                        bacc += w * b[f, rr, cc]
-                ok = ok and dacc < max_edge
-                fa[f, r, c] = aacc / wacc if wacc > 0 else np.float32(0.0)
-                fb[f, r, c] = bacc / wacc if wacc > 0 else np.float32(0.0)
-            edge_ok[r, c] = ok
+                        dist = (one - (nao[cc] * nar[c] + nbo[cc] * nbr[c])) * np.float32(0.5)
+                        q = ec[6] * dist + ec[5]
+                        q = q * dist + ec[4]
+                        q = q * dist + ec[3]
+                        q = q * dist + ec[2]
+                        q = q * dist + ec[1]
+                        q = q * dist + ec[0]
+                        q = q * q
+                        q = q * q
+                        e = q * q  # exp(-exp_coef * dist)
+                        so = one if n2o[cc] >= threshold else np.float32(0.0)
+                        # a strong centre takes strong neighbours with the range weight;
+                        # a weak centre takes every neighbour with the spatial weight only
+                        use = sc[c] * so + (one - sc[c])
+                        w = g * use * (sc[c] * e + (one - sc[c]))
+                        dacc[c] += use * dist
+                        wacc[c] += w
+                        aacc[c] += w * ao[cc]
+                        bacc[c] += w * bo[cc]
+            for c in range(1, W - 1):
+                ok[c] = ok[c] and dacc[c] < max_edge
+                fa[f, r, c] = aacc[c] / wacc[c]
+                fb[f, r, c] = bacc[c] / wacc[c]
+            fa[f, r, 0] = ar[0]
+            fb[f, r, 0] = br[0]
+            fa[f, r, W - 1] = ar[W - 1]
+            fb[f, r, W - 1] = br[W - 1]
+        for c in range(W):
+            edge_ok[r, c] = True if (c == 0 or c == W - 1) else ok[c]
 
 
 @numba.njit(cache=True, inline="always")
@@ -132,7 +173,7 @@ def _phase(av, bv):
     return ph
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, fastmath=FAST)
 def _stage2(a, b, amp_raw, z_table, x_table, k, depth, ir_sum_out, ir_out):
     # k: ab_multiplier, individual_thr, ab_thr, slope, offset, min_conf, max_conf,
     #    ab_output_multiplier
@@ -269,12 +310,13 @@ def decode_frame(buf: np.ndarray, dec) -> tuple[np.ndarray, np.ndarray]:
         fa = np.empty_like(a)
         fb = np.empty_like(b)
         threshold = (p.joint_bilateral_ab_threshold / p.ab_multiplier) ** 2
+        exp_table = exp_coefficients(1.442695 * p.joint_bilateral_exp)
         _bilateral(
             a,
             b,
             _GAUSS,
             np.float32(threshold),
-            np.float32(1.442695 * p.joint_bilateral_exp),
+            exp_table,
             np.float32(p.joint_bilateral_max_edge),
             fa,
             fb,
