@@ -56,6 +56,12 @@ class CaptureConfig:
     max_depth_m: float = _opt(4.5, "farthest valid depth", gt=0.0, le=18.75)
     bilateral_filter: bool = _opt(True, "decoder bilateral filter (removes flying pixels)")
     edge_aware_filter: bool = _opt(True, "decoder edge-aware filter (removes edge pixels)")
+    kinect2_table_rows: str = _opt(
+        "output",
+        "Kinect v2 x/z-table row orientation, unverified (docs/kinect2-first-contact.md)",
+        choices=("output", "processing"),
+    )
+    kinect2_mirror: bool = _opt(False, "keep libfreenect2's left-right mirrored Kinect v2 images")
     preview_interval_s: float = _opt(1.0, "how often the live preview image is refreshed", gt=0)
     compression_level: int = _opt(4, "gzip level of depth frames in the session", ge=0, le=9)
 

@@ -100,6 +100,9 @@ def files(tmp_path_factory):
         with s.add_recording("kick", kind="trial", fps=30.0) as rec:
             for i in range(12):
                 rec.append(DepthFrame(_depth(0.1 - 0.01 * i), i / 30, i))
+        with s.add_recording("tiny", kind="trial", fps=30.0) as rec:
+            for i in range(2):
+                rec.append(DepthFrame(_depth(0.0), i / 30, i))
     model = write_model(d / "model.h5", MODEL)
     return session, model
 
@@ -160,7 +163,7 @@ def test_result_content(files, reference) -> None:
     assert prov["legmocap_version"] and prov["trials"]["walk"]["tracking_wall_s"] >= 0
     assert result.config["track"]["solver"] == "lm"
     by_name = {s.name: s for s in summaries}
-    assert set(by_name) == {"walk", "kick"}
+    assert set(by_name) == {"walk", "kick", "tiny"}
     assert by_name["walk"].failed == 6 and by_name["walk"].no_data == 2
 
 
@@ -289,3 +292,17 @@ def test_cli_errors_are_one_line(files, tmp_path) -> None:
     assert not out.exists()
     res = runner.invoke(cli, ["track", "--help"])
     assert res.exit_code == 0 and "--initial-pose" in res.output and "complex" in res.output
+
+
+def test_cli_tracks_with_the_real_tracker(files, tmp_path) -> None:
+    from legmocap.cli.main import cli
+
+    session, model = files
+    out = tmp_path / "out.h5"
+    args = ["-q", "track", str(session), "--model", str(model), "-o", str(out)]
+    res = CliRunner().invoke(cli, [*args, "--trial", "tiny", "--solver", "lm"])
+    assert res.exit_code == 0, res.output
+    assert "trial tiny: 2 frames" in res.output and f"wrote {out}" in res.output
+    result = read_result(out)
+    assert list(result.trials) == ["tiny"] and result.provenance["solver"] == "lm"
+    assert not partial_path(out).exists()

@@ -140,14 +140,14 @@ def plot_fit_quality(
         ax1.axhline(1000 * max_rmse_m, color="#d62728", ls=":", label="failure threshold")
     ax1.set_ylabel("RMS residual (mm)")
     ax1.set_ylim(bottom=0)
-    ax1.legend(loc="upper right", fontsize=9)
+    ax1.legend(loc="best", fontsize=9)
     ax1.grid(True, alpha=0.3)
     ax2.plot(t, 100.0 * np.asarray(inlier_ratio, float), color="#2ca02c", lw=1.4, label="inliers")
     if min_inlier_ratio is not None:
         ax2.axhline(100 * min_inlier_ratio, color="#d62728", ls=":", label="failure threshold")
     ax2.set_ylabel("Inlier fraction (%)")
     ax2.set_ylim(0, 105)
-    ax2.legend(loc="lower right", fontsize=9)
+    ax2.legend(loc="best", fontsize=9)
     ax2.grid(True, alpha=0.3)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     names = list(STATUS_COLOURS)

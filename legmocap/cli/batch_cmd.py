@@ -63,18 +63,28 @@ def run(
     cluster: str | None,
     serial: bool,
 ) -> None:
-    """Build each subject's model once, then track, export and compare every trial."""
+    """Build each subject's model once, then track, export and compare every trial.
+
+    Rerunning with the same OUTDIR skips every trial whose inputs and configuration are
+    unchanged and redoes the rest. Exit code 1 when a trial failed (see the table).
+    """
     import os
+
+    # single-threaded numerics in this process (--serial) and in the workers it starts
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from pathlib import Path
 
-    from legmocap.pipeline.batch import make_client, run_study, summary_table
+    from legmocap.pipeline.batch import close_client, make_client, run_study, summary_table
     from legmocap.pipeline.manifest import read_manifest
 
-    study = read_manifest(manifest)
+    if sum(bool(x) for x in (workers, scheduler, cluster, serial)) > 1:
+        raise click.UsageError("give at most one of --workers, --scheduler, --cluster, --serial")
+    study = read_manifest(manifest, base=ctx.obj.get("config"))
     n = len(study.trials)
-    click.echo(f"study {study.name}: {len(study.subjects)} subjects, {n} trials")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    quiet = bool(ctx.obj.get("quiet"))
+    if not quiet:
+        click.echo(f"study {study.name}: {len(study.subjects)} subjects, {n} trials")
     client = (
         None
         if serial
@@ -83,21 +93,17 @@ def run(
         )
     )
     try:
-        with click.progressbar(
-            length=n,
-            label="trials",
-            show_pos=True,
-            file=None if not ctx.obj.get("quiet") else open(os.devnull, "w"),
-        ) as bar:
+        with click.progressbar(length=n, label="trials", show_pos=True, hidden=quiet) as bar:
             outcomes = run_study(study, out_dir, client=client, progress=lambda _o: bar.update(1))
     finally:
         if client is not None:
-            cluster_obj = client.cluster
-            client.close()
-            if cluster_obj is not None:
-                cluster_obj.close()
+            close_client(client)
     click.echo(summary_table(outcomes))
     failed = sum(o.status == "failed" for o in outcomes)
-    click.echo(f"summary: {Path(out_dir) / 'summary.csv'} ({n - failed} of {n} trials ok)")
+    skipped = sum(o.status == "skipped" for o in outcomes)
+    click.echo(
+        f"{n - failed} of {n} trials ok ({skipped} up to date); "
+        f"summary: {Path(out_dir) / 'summary.csv'}"
+    )
     if failed:
         ctx.exit(1)

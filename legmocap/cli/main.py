@@ -97,7 +97,11 @@ def main(argv: list[str] | None = None) -> Any:
     """Entry point: runs the group, turns LegmocapError into one line and exit code 1."""
     debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
-        return cli.main(args=argv, prog_name="legmocap", standalone_mode=False)
+        rv = cli.main(args=argv, prog_name="legmocap", standalone_mode=False)
+        # without standalone mode click returns the code of a ctx.exit()/Exit
+        if isinstance(rv, int) and rv != 0:
+            sys.exit(rv)
+        return rv
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except click.Abort:

@@ -122,11 +122,17 @@ def _session_trials(session: Path) -> list[str]:
         return sorted(s.trials)
 
 
-def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
+def read_manifest(
+    path: str | Path, *, check_trials: bool = True, base: Config | None = None
+) -> Study:
     """Read and validate ``study.toml``; relative paths resolve against its folder.
 
     Every config override is validated against the stage configs (the key is named on error);
-    trials not listed are taken from the sessions; listed trials must exist in a session.
+    trials not listed are taken from the sessions; listed trials must exist in a session
+    (``check_trials=False`` skips opening the sessions). ``base`` is the configuration the
+    overrides apply to (default: the defaults; the CLI passes its ``--config`` file).
+    A session that cannot be read does not fail the manifest: its trials are reported
+    failed at run time (one entry named after the file when its trials are not listed).
     """
     path = Path(path).resolve()
     try:
@@ -142,7 +148,7 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
         raise FormatError(f"{path}: unknown table [{unknown[0]}] (known: {', '.join(known)})")
     study_table = data.get("config", {})
     try:
-        config_from_dict(study_table)
+        config_from_dict(study_table, base)
     except ConfigError as exc:
         raise ConfigError(f"{path}: study config: {exc}") from None
     subjects_data = data.get("subjects")
@@ -182,7 +188,7 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
             raise FormatError(f"{where}: body_mass_kg must be a positive number, got {mass!r}")
         subject_table = merge_tables(study_table, entry.get("config", {}))
         try:
-            subject_config = config_from_dict(subject_table)
+            subject_config = config_from_dict(subject_table, base)
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
         trial_config = entry.get("trial_config", {})
@@ -219,7 +225,7 @@ def read_manifest(path: str | Path, *, check_trials: bool = True) -> Study:
                 )
             table = merge_tables(subject_table, trial_config.get(name, {}))
             try:
-                cfg = config_from_dict(table)
+                cfg = config_from_dict(table, base)
             except ConfigError as exc:
                 raise ConfigError(f"{where}: trial {name}: {exc}") from None
             ref = references.get(name)

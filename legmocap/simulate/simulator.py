@@ -205,11 +205,18 @@ class TrialSimulator:
         rng = np.random.default_rng([self.seed, 1, i])
         t = float(self.times_s[i]) if self.motion is not None else None
         ren = self._renderer(t)
-        res = ren.cast(ren.rays(), room=self._room())
         if fx.lateral_noise if lateral is None else lateral:
-            z0 = np.where(res.z_m > 0, res.z_m, 3.0)
+            # jitter of sigma_L / z in normalised image coordinates: z from the empty room,
+            # and the body's median depth inside its window
+            z0 = np.where(self._room().z_m > 0, self._room().z_m, 3.0)
+            if ren.vertices_camera is not None:
+                u0, u1, v0, v1 = ren.window
+                z0 = z0.copy()
+                z0[v0:v1, u0:u1] = np.median(ren.vertices_camera[:, 2])
             jitter = rng.standard_normal(z0.shape + (2,)) * (fx.lateral_sigma_m / z0)[..., None]
             res = ren.cast(ren.rays(jitter))
+        else:
+            res = ren.cast(ren.rays(), room=self._room())
         if fx.motion_smear and t is not None:
             res = self._smear(res, t, rng)
         if fx.multipath and t is not None:
@@ -223,6 +230,8 @@ class TrialSimulator:
         sub-exposure depths (or a mix of two), not the centre one (Sarbolandi et al. 2015)."""
         fx = self.effects
         half = 0.5 * fx.smear_exposure_s
+        if self._max_displacement(max(0.0, t - half), t + half) < fx.smear_threshold_m:
+            return res  # nothing moves far enough within the exposure
         subs = [self._renderer(max(0.0, t + dt)) for dt in (-half, half)]
         zs = [res.z_m] + [s.cast(s.rays(), room=self._room()).z_m for s in subs]
         stack = np.stack(zs)
@@ -236,6 +245,21 @@ class TrialSimulator:
         mixed = np.where((a > 0) & (b > 0), w * a + (1 - w) * b, a)
         z = np.where(moving, mixed, res.z_m)
         return RenderResult(z, res.normals, res.label, res.directions)
+
+    def _max_displacement(self, t0: float, t1: float) -> float:
+        """Largest displacement of (every 25th) body vertex between t0 and t1 (metres)."""
+        track = pose_track(self.motion, np.array([t0, t1]), self.body, self.arms)
+        poses = bone_poses(self.body, track)
+        from legmocap.geometry.rotations import invert_transform as inv
+
+        sub = slice(None, None, 25)
+        v = self.body.vertices_m[sub]
+        w = self.body.weights[sub]
+        moved = []
+        for k in range(2):
+            m = poses[k] @ inv(self.body.T_body_bone)
+            moved.append(np.einsum("nb,bni->ni", w, v @ np.swapaxes(m[:, :3, :3], 1, 2) + m[:, None, :3, 3]))
+        return float(np.linalg.norm(moved[1] - moved[0], axis=1).max())
 
     def _multipath(self, res: RenderResult, ren: Renderer) -> RenderResult:
         """Positive bias A exp(-d / L) where a surface is within d of another one that faces
@@ -254,15 +278,14 @@ class TrialSimulator:
         r = self.T_body_camera[:3, :3]
         d[body_px] = pts[body_px] @ r[1] + self.T_body_camera[1, 3]  # height above the floor
         reach = 4 * fx.multipath_length_m
-        for other in (self._left, self._right):
-            tree = cKDTree(v[other])
-            dd, _ = tree.query(pts[body_px], distance_upper_bound=reach)
-            d[body_px] = np.minimum(d[body_px], np.where(dd > 0.01, dd, np.inf))
         near_floor = lab == FLOOR_LABEL
-        if near_floor.any():
-            tree = cKDTree(v[self._right | self._left])
-            dd, _ = tree.query(pts[near_floor], distance_upper_bound=reach)
-            d[near_floor] = dd
+        for other in (self._left, self._right):
+            tree = cKDTree(v[other][::2])
+            dd, _ = tree.query(pts[body_px], distance_upper_bound=reach)
+            d[body_px] = np.minimum(d[body_px], np.where(dd > 0.012, dd, np.inf))
+            if near_floor.any():
+                dd, _ = tree.query(pts[near_floor], distance_upper_bound=reach)
+                d[near_floor] = np.minimum(d[near_floor], dd)
         bias = np.zeros_like(res.z_m)
         bias[v0:v1, u0:u1] = (fx.multipath_bias_m * np.exp(-d / fx.multipath_length_m)).reshape(
             v1 - v0, u1 - u0

@@ -132,14 +132,14 @@ def list_raw_frames(folder: str | Path) -> list[tuple[int, int, Path]]:
 
 
 def decoder_params_from_config(capture: CaptureConfig, **options: Any) -> DecoderParams:
-    """Decoder switches from ``[capture]`` plus ``table_rows`` / ``mirror`` options."""
+    """Decoder switches from ``[capture]``; ``table_rows`` / ``mirror`` options override."""
     return DecoderParams(
         min_depth_mm=capture.min_depth_m * 1000.0,
         max_depth_mm=capture.max_depth_m * 1000.0,
         bilateral_filter=capture.bilateral_filter,
         edge_aware_filter=capture.edge_aware_filter,
-        table_rows=options.get("table_rows", "output"),
-        mirror=bool(options.get("mirror", False)),
+        table_rows=options.get("table_rows") or getattr(capture, "kinect2_table_rows", "output"),
+        mirror=bool(options.get("mirror", getattr(capture, "kinect2_mirror", False))),
     )
 
 
