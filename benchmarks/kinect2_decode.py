@@ -89,7 +89,9 @@ def main() -> None:
     print(f"Kinect v2 depth decode, 512 x 424, {os.cpu_count()} CPUs, load average {load:.1f}")
     print(f"{'backend':26} {'filters':18} {'frames/s':>9} {'cpu ms/frame':>13} {'>= 30':>6}")
     for backend, label, (fps, cpu_ms) in rows:
-        print(f"{backend:26} {label:18} {fps:9.1f} {cpu_ms:13.1f} {'yes' if fps >= 30 else 'no':>6}")
+        print(
+            f"{backend:26} {label:18} {fps:9.1f} {cpu_ms:13.1f} {'yes' if fps >= 30 else 'no':>6}"
+        )
     print("frames/s is wall time (shared machine); cpu ms/frame sums all decoder threads.")
 
 

@@ -10,13 +10,14 @@ mm and the fraction of frames tracked. ``--effects`` adds one line per realism e
 The chain is the real one: ``simulate_scan`` -> ``build_model`` (D) -> ``TrialSimulator`` (B)
 -> ``FrameProcessor`` (E1) -> ``Tracker`` (E2). Angles are computed from the tracked
 landmarks and joint centres with ``legmocap.kinematics.angles`` exactly as the result file
-does (truth: camera frame, as the simulator writes it); dropped frames (absent from the recording) are not scored; the all-zero frame must be
+does (truth: camera frame, as the simulator writes it); dropped frames (absent from the
+recording) are not scored; the all-zero frame must be
 marked ``no_data``.
 
 Usage::
 
     .venv/bin/python benchmarks/track_accuracy.py [--quick] [--effects] [--solver lm|complex]
-        [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic]
+        [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic] [--ablation]
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 
 from legmocap.config import ModelConfig, PreprocessConfig, TrackConfig
 from legmocap.kinematics.angles import angles_from_landmarks
+from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import forward_kinematics, marker_positions
 from legmocap.models.build import build_model
@@ -58,16 +60,35 @@ class CaseResult:
     diff_deg: np.ndarray  # (T, 5) tracked - truth (NaN where not tracked)
     est_deg: np.ndarray
     truth_deg: np.ndarray
+    diff_filtered_deg: np.ndarray  # after the zero-lag Butterworth of the result file
+    est_filtered_deg: np.ndarray
     landmark_rmse_mm: float
     tracked_fraction: float
     ms_per_frame: float
     statuses: dict
 
 
-def run_case(motion: str, size: str, level: str, *, solver: str = "lm", fps: float = 30.0,
-             duration_s: float | None = None, seed: int = 0,
-             overrides: dict | None = None) -> CaseResult:  # fmt: skip
-    """Simulate, build the model, process and track one trial; compare with the truth."""
+@dataclasses.dataclass
+class SimulatedCase:
+    """A simulated trial, processed once (reused by the ablations)."""
+
+    name: str
+    model: object
+    clouds: list  # (frame index, ProcessedCloud) of the frames that arrived
+    zero: set
+    n_frames: int
+    dropped: set
+    truth: object
+    intrinsics: object
+    floor_plane: np.ndarray
+    process_ms: float
+    fps: float
+
+
+def simulate_case(motion: str, size: str, level: str, *, fps: float = 30.0,
+                  duration_s: float | None = None, seed: int = 0,
+                  overrides: dict | None = None) -> SimulatedCase:  # fmt: skip
+    """Simulate the scan and trial, build the model and process every frame (E1)."""
     effects = effects_preset(level, **(overrides or {}))
     body = build_body(size)
     scan = simulate_scan(body, effects, seed=seed)
@@ -77,73 +98,152 @@ def run_case(motion: str, size: str, level: str, *, solver: str = "lm", fps: flo
     bg = TrialSimulator(body, None, fps=fps, effects=effects, seed=seed + 1)
     background = np.stack([bg.render(i) for i in range(len(bg))])
     proc = FrameProcessor(sim.intrinsics, background, PreprocessConfig())
-    truth = sim.truth()
-    tracker = Tracker(model, dataclasses.replace(TrackConfig(), solver=solver), sim.intrinsics)
-    T = len(sim)
     dropped = set(int(i) for i in sim.dropped)
+    clouds = []
+    t_proc = 0.0
+    for i in range(len(sim)):
+        if i in dropped:
+            continue
+        depth = sim.render(i)
+        t0 = time.perf_counter()
+        clouds.append((i, proc.process(depth, float(sim.times_s[i]))))
+        t_proc += time.perf_counter() - t0
+    tag = f"{motion}/{size}/{level}" + "".join(f"+{k}" for k in (overrides or {}))
+    return SimulatedCase(tag, model, clouds, set(int(z) for z in sim.zero), len(sim), dropped,
+                         sim.truth(), sim.intrinsics, proc.floor_plane,
+                         1e3 * t_proc / max(len(clouds), 1), fps)  # fmt: skip
+
+
+def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> SimulatedCase:
+    """simulate_case, pickled under ``cache`` (a directory) when given."""
+    if not cache:
+        return simulate_case(motion, size, level, **kw)
+    import pickle
+    from pathlib import Path
+
+    key = f"{motion}-{size}-{level}-{kw.get('duration_s')}-" + "-".join(kw.get("overrides") or {})
+    path = Path(cache) / f"{key}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    case = simulate_case(motion, size, level, **kw)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps(case))
+    return case
+
+
+def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseResult:
+    """Track a simulated case and compare with its truth."""
+    model, truth = case.model, case.truth
+    tracker = Tracker(model, config or TrackConfig(), case.intrinsics,
+                      floor_plane=case.floor_plane)  # fmt: skip
+    T = case.n_frames
     est = np.full((T, 5), np.nan)
+    q_all = np.full((T, 11), np.nan)
     lm_err = []
     statuses: dict[str, int] = {}
     scored = 0
     n_tracked = 0
     t_total = 0.0
     truth_lm = truth.landmark_dict
-    for i in range(T):
-        if i in dropped:
-            continue
-        depth = sim.render(i)
+    for i, cloud in case.clouds:
         t0 = time.perf_counter()
-        cloud = proc.process(depth, float(sim.times_s[i]))
         fit = tracker.step(cloud)
-        t_total += time.perf_counter() - t0
+        if i > 0:  # the first frame's global search is not a per-frame cost
+            t_total += time.perf_counter() - t0
         statuses[fit.status] = statuses.get(fit.status, 0) + 1
-        if i in set(int(z) for z in sim.zero):
+        if i in case.zero:
             continue  # an all-zero frame must be no_data, it is not scored
         scored += 1
         if not fit.tracked:
             continue
         n_tracked += 1
+        q_all[i] = fit.q
         names, pos = marker_positions(model, forward_kinematics(model, fit.q))
-        m = dict(zip(names, pos))
+        m = dict(zip(names, pos, strict=False))
         est[i] = np.degrees(angles_from_landmarks(m))
         common = [n for n in names if n in truth_lm]
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
     diff = est - truth.angles_deg
-    keep = np.array([i not in dropped for i in range(T)])
+    cfg = config or TrackConfig()
+    qf = filter_coordinates(q_all, case.fps, cfg.filter_cutoff_hz, cfg.filter_order,
+                            times_s=truth.times_s)  # fmt: skip
+    est_f = np.full((T, 5), np.nan)
+    ok = np.all(np.isfinite(qf), axis=1)
+    if ok.any():
+        names, pos = marker_positions(model, forward_kinematics(model, qf[ok]))
+        m = {n: pos[:, k] for k, n in enumerate(names)}
+        est_f[ok] = np.degrees(angles_from_landmarks(m))
+    keep = np.array([i not in case.dropped and i not in case.zero for i in range(T)])
     lm_rmse = float(np.sqrt(np.mean(np.concatenate(lm_err) ** 2)) * 1e3) if lm_err else np.nan
     return CaseResult(
-        name=f"{motion}/{size}/{level}",
+        name=case.name,
         diff_deg=diff[keep],
         est_deg=est[keep],
         truth_deg=truth.angles_deg[keep],
+        diff_filtered_deg=(est_f - truth.angles_deg)[keep],
+        est_filtered_deg=est_f[keep],
         landmark_rmse_mm=lm_rmse,
         tracked_fraction=n_tracked / max(scored, 1),
-        ms_per_frame=1e3 * t_total / max(T - len(dropped), 1),
+        ms_per_frame=1e3 * t_total / max(len(case.clouds) - 1, 1),
         statuses=statuses,
     )
 
 
-def angle_stats(r: CaseResult) -> np.ndarray:
+def run_case(motion: str, size: str, level: str, *, solver: str = "lm",
+             duration_s: float | None = None, overrides: dict | None = None,
+             cache: str | None = None) -> CaseResult:  # fmt: skip
+    """Simulate, process and track one trial with the default configuration."""
+    case = cached_case(cache, motion, size, level, duration_s=duration_s, overrides=overrides)
+    return track_case(case, dataclasses.replace(TrackConfig(), solver=solver))
+
+
+ABLATIONS = {
+    "default": {},
+    "no free-space/silhouette term": {"free_space_weight": 0.0},
+    "no edge (tangential) rejection": {"max_tangential_m": 0.0},
+    "no per-segment weighting": {"weight_by_point_count": False},
+    "point-to-point 50 %": {"point_to_plane_weight": 0.5},
+    "no temporal prior": {"temporal_prior_weight": 0.0},
+    "temporal prior x10": {"temporal_prior_weight": 0.05},
+    "huber -> tukey kernel": {"robust_kernel": "tukey"},
+    "k-d tree closest points": {"closest_points": "kdtree"},
+    "3000 data points": {"max_data_points": 3000},
+    "pelvis prior x10": {"pelvis_prior_weight": 0.05},
+    "pelvis prior x100": {"pelvis_prior_weight": 0.5},
+}
+
+
+def angle_stats(r: CaseResult, filtered: bool = False) -> np.ndarray:
     """(5, 5): per angle RMS, mean, SD, peak |diff|, Pearson r over tracked frames."""
     out = np.full((5, 5), np.nan)
+    diff = r.diff_filtered_deg if filtered else r.diff_deg
+    est = r.est_filtered_deg if filtered else r.est_deg
     for k in range(5):
-        d = r.diff_deg[:, k]
+        d = diff[:, k]
         ok = np.isfinite(d)
         if ok.sum() < 3:
             continue
         d = d[ok]
-        e, t = r.est_deg[ok, k], r.truth_deg[ok, k]
+        e, t = est[ok, k], r.truth_deg[ok, k]
         pr = np.corrcoef(e, t)[0, 1] if np.std(t) > 1e-6 and np.std(e) > 1e-9 else np.nan
         out[k] = [np.sqrt(np.mean(d**2)), d.mean(), d.std(), np.abs(d).max(), pr]
     return out
 
 
 def print_case(r: CaseResult, level: str) -> bool:
-    s = angle_stats(r)
-    print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
-          f"{100 * r.tracked_fraction:.1f} %, {r.ms_per_frame:.1f} ms/frame, {r.statuses}")  # fmt: skip
-    print(f"  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")
+    ok_raw = _print_table(r, level, filtered=False)
+    return _print_table(r, level, filtered=True) or ok_raw
+
+
+def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
+    s = angle_stats(r, filtered)
+    if not filtered:
+        print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
+              f"{100 * r.tracked_fraction:.1f} %, tracking {r.ms_per_frame:.1f} ms/frame, "
+              f"{r.statuses}")  # fmt: skip
+    kind = "filtered (2 Hz Butterworth, as exported)" if filtered else "raw per-frame"
+    print(f"  {kind}\n  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")
     for k, name in enumerate(ANGLES):
         print(f"  {name:<24}" + "".join(f"{v:7.2f}" for v in s[k]))
     if level == "clean":
@@ -167,28 +267,45 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="1.5 s of each trial")
     ap.add_argument("--effects", action="store_true", help="cost of each realism effect alone")
     ap.add_argument("--effect-case", default="flex90/medium")
+    ap.add_argument("--ablation", action="store_true", help="tracker options on --effect-case")
+    ap.add_argument("--cache", default=None, help="directory to keep simulated cases in")
     args = ap.parse_args(argv)
     dur = 1.5 if args.quick else None
     summary = []
-    for level in args.levels.split(","):
+    for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
             for case in args.cases.split(","):
-                r = run_case(case, size, level, solver=args.solver, duration_s=dur)
+                r = run_case(
+                    case, size, level, solver=args.solver, duration_s=dur, cache=args.cache
+                )
                 summary.append((r.name, print_case(r, level)))
+    if args.ablation:
+        case, size = args.effect_case.split("/")
+        for level in args.levels.split(","):
+            sc = cached_case(args.cache, case, size, level, duration_s=dur)
+            print(f"\nablation on {sc.name} (RMS per angle deg, landmark RMSE, tracked, ms/frame):")
+            for label, over in ABLATIONS.items():
+                r = track_case(sc, dataclasses.replace(TrackConfig(), **over))
+                s = angle_stats(r)
+                print(f"  {label:<32}" + "".join(f"{v:6.2f}" for v in s[:, 0])
+                      + f"  {r.landmark_rmse_mm:5.1f} mm {100 * r.tracked_fraction:5.1f} % "
+                      f"{r.ms_per_frame:5.1f} ms")  # fmt: skip
     if args.effects:
         case, size = args.effect_case.split("/")
-        base = run_case(case, size, "clean", solver=args.solver, duration_s=dur)
+        base = run_case(case, size, "clean", solver=args.solver, duration_s=dur, cache=args.cache)
         b = angle_stats(base)
         print(f"\nper-effect cost on {case}/{size} (each effect alone on top of clean; "
               "change of RMS per angle in deg, landmark RMSE, tracked):")  # fmt: skip
         print(f"  {'clean':<22}" + "".join(f"{v:7.2f}" for v in b[:, 0])
-              + f"  {base.landmark_rmse_mm:6.1f} mm {100 * base.tracked_fraction:5.1f} %")  # fmt: skip
+              + f"  {base.landmark_rmse_mm:6.1f} mm "
+              f"{100 * base.tracked_fraction:5.1f} %")  # fmt: skip
         for eff in REALISM:
             r = run_case(case, size, "clean", solver=args.solver, duration_s=dur,
-                         overrides={eff: True})  # fmt: skip
+                         overrides={eff: True}, cache=args.cache)  # fmt: skip
             s = angle_stats(r)
             print(f"  {eff:<22}" + "".join(f"{v:+7.2f}" for v in s[:, 0] - b[:, 0])
-                  + f"  {r.landmark_rmse_mm:6.1f} mm {100 * r.tracked_fraction:5.1f} %")  # fmt: skip
+                  + f"  {r.landmark_rmse_mm:6.1f} mm "
+                  f"{100 * r.tracked_fraction:5.1f} %")  # fmt: skip
     print("\nsummary: " + ", ".join(f"{n} {'ok' if ok else 'MISSED'}" for n, ok in summary))
     return 0
 

@@ -185,6 +185,9 @@ class TrackConfig:
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
+    pelvis_prior_weight: float = _opt(
+        0.005, "pull of the pelvis orientation toward its prediction", ge=0
+    )
     joint_limit_weight: float = _opt(10.0, "soft joint-limit penalty", ge=0)
     min_inlier_ratio: float = _opt(0.5, "a frame below this inlier ratio has failed", ge=0, le=1)
     max_rmse_m: float = _opt(0.015, "a frame above this RMS residual has failed", gt=0)
@@ -199,7 +202,8 @@ class TrackConfig:
     complex_max_evaluations: int = _opt(3000, "Complex method objective evaluations", ge=10)
     max_data_points: int = _opt(1500, "data points per frame used by the solver (subsample)", ge=50)
     closest_points: str = _opt(
-        "grid", "per-segment closest points: grid (DART-style field) or kdtree",
+        "grid",
+        "per-segment closest points: grid (DART-style field) or kdtree",
         choices=("grid", "kdtree"),
     )
     grid_cell_m: float = _opt(0.004, "cell of the per-segment closest-point field", gt=0)
@@ -208,9 +212,17 @@ class TrackConfig:
         0.015, "model points this far in front of the observed depth violate free space", ge=0
     )
     lm_damping: float = _opt(1e-3, "Levenberg-Marquardt damping of diag(J^T W J)", ge=0)
+    max_tangential_m: float = _opt(
+        0.008,
+        "matches farther than this along the model surface are past its edge and "
+        "ignored (0: keep all)",
+        ge=0,
+    )
     inlier_distance_m: float = _opt(
-        0.02, "a data point this close to the model (and a model point this close to the "
-        "observed depth) is an inlier of the fit statistics", gt=0,
+        0.02,
+        "a data point this close to the model (and a model point this close to the "
+        "observed depth) is an inlier of the fit statistics",
+        gt=0,
     )
     reinit_after_failures: int = _opt(
         5, "consecutive failed frames before a global re-initialisation", ge=1

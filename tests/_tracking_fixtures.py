@@ -124,7 +124,8 @@ def _subject_surfaces(scale: float, spacing_m: float, rng) -> tuple[dict, dict]:
                           bulge=(0.12, 0.3)),
         "shank": _frustum(kjc, ajc, np.array([0.055, 0.05]) * s, np.array([0.03, 0.03]) * s,
                           spacing_m, rng, bulge=(0.25, np.pi)),
-        "foot": _ellipsoid(ajc + np.array([0.05, -0.045, 0.0]) * s, np.array([0.12, 0.04, 0.045]) * s,
+        "foot": _ellipsoid(ajc + np.array([0.05, -0.045, 0.0]) * s,
+                           np.array([0.12, 0.04, 0.045]) * s,
                            spacing_m, rng),
     }  # fmt: skip
     return surf, lm

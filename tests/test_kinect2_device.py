@@ -237,3 +237,31 @@ def test_failed_start_closes_the_sensor():
     with pytest.raises(CaptureError):
         src.__enter__()
     assert fake.closed
+
+
+def test_capture_pipeline_records_a_fake_kinect_into_a_session(tmp_path, raw_frames):
+    # integration with engineer B's capture pipeline and A's session file (contracts)
+    capture = pytest.importorskip("legmocap.pipeline.capture")
+    session_mod = pytest.importorskip("legmocap.formats.session")
+    truth, frames = raw_frames
+    summary = capture.capture_recording(
+        tmp_path / "s.h5",
+        "wall",
+        Config(),
+        source="kinect2",
+        frames=3,
+        source_options={
+            "transport_factory": lambda: FakeKinect(frames=frames),
+            "raw": True,
+            "device_options": {"sleep": lambda s: None},
+        },
+    )
+    assert summary.recording == "wall"
+    with session_mod.open_session(tmp_path / "s.h5") as s:
+        rec = s.recordings["wall"]
+        assert rec.n_frames == 3
+        assert s.sensor.serial == "031084540347"
+        depth = rec.depth(0)
+        valid = depth > 0
+        assert np.median(np.abs(depth[valid] - truth[valid])) <= 1.0
+        assert rec.raw(0) == frames[0]

@@ -130,3 +130,27 @@ def test_ring_fits_the_usbfs_limit():
     assert n * k * ISO_PACKET_BYTES < 16 * 2**20 - 2**20
     assert ring_size(0) == (16, 128)
     assert ring_size(1000) == (16, 128)
+
+
+def test_pump_process_reports_a_missing_sensor():
+    # spawns the real pump process (usb1 context, shared memory) for a sensor that is not
+    # there: it must answer with an error, not hang, and clean up its shared memory
+    from legmocap.capture.kinect2.iso import IsoPumpClient
+    from legmocap.capture.kinect2.transport import UsbError
+
+    with pytest.raises(UsbError, match="depth stream"):
+        IsoPumpClient(255, 127, start_timeout_s=30.0)
+
+
+def test_superspeed_companion_descriptor_is_read():
+    from types import SimpleNamespace
+
+    from legmocap.capture.kinect2.transport import iso_bytes_per_interval
+
+    # SS endpoint companion: bLength 6, type 0x30, bMaxBurst, bmAttributes, wBytesPerInterval
+    ep = SimpleNamespace(bEndpointAddress=0x84, extra_descriptors=[6, 0x30, 15, 2, 0x00, 0x84])
+    cfg = {(1, 1): [SimpleNamespace(bEndpointAddress=0x83, extra_descriptors=[]), ep]}
+    dev = SimpleNamespace(get_active_configuration=lambda: cfg)
+    assert iso_bytes_per_interval(dev) == 0x8400
+    ep.extra_descriptors = []
+    assert iso_bytes_per_interval(dev) is None

@@ -224,3 +224,72 @@ def test_transaction_short_response_and_timeout():
         P.CommandChannel(dev).execute(P.read_firmware_versions)
     with pytest.raises(UsbTimeoutError):
         P.CommandChannel(FakeKinect(timeout={P.CMD_STOP})).execute(P.stop_command)
+
+
+# --------------------------------------------------------------------------- pyusb transport
+
+
+class FakePyusbDevice:
+    """The pyusb Device calls UsbTransport makes, answered by a FakeKinect."""
+
+    def __init__(self, kinect: FakeKinect, stall_reads: int = 0) -> None:
+        self.kinect = kinect
+        self.bus, self.address = 3, 7
+        self.calls: list[tuple] = []
+        self.stall_reads = stall_reads
+
+    def reset(self):
+        self.calls.append(("reset",))
+
+    def is_kernel_driver_active(self, i):
+        return False
+
+    def get_active_configuration(self):
+        import usb.core
+
+        raise usb.core.USBError("not configured")
+
+    def set_configuration(self, value):
+        self.calls.append(("set_configuration", value))
+
+    def ctrl_transfer(self, request_type, request, value, index, data, timeout):
+        self.calls.append(("ctrl", request_type, request, value, index, data, timeout))
+
+    def write(self, endpoint, data, timeout):
+        return self.kinect.bulk_write(endpoint, bytes(data), timeout)
+
+    def read(self, endpoint, size, timeout):
+        import usb.core
+
+        if self.stall_reads:
+            self.stall_reads -= 1
+            raise usb.core.USBError("Pipe error", errno=32)
+        return self.kinect.bulk_read(endpoint, size, timeout)
+
+    def clear_halt(self, endpoint):
+        self.calls.append(("clear_halt", endpoint))
+        self.kinect.clear_halt(endpoint)
+
+
+def test_pyusb_transport_calls(monkeypatch):
+    import usb.util
+
+    from legmocap.capture.kinect2.transport import UsbTransport
+
+    claimed = []
+    monkeypatch.setattr(usb.util, "claim_interface", lambda dev, i: claimed.append(i))
+    monkeypatch.setattr(usb.util, "release_interface", lambda dev, i: claimed.remove(i))
+    monkeypatch.setattr(usb.util, "dispose_resources", lambda dev: None)
+    dev = FakePyusbDevice(FakeKinect(), stall_reads=1)
+    t = UsbTransport(dev, stream=False)
+    assert dev.calls[:2] == [("reset",), ("set_configuration", 1)]
+    assert claimed == [0]  # interface 1 belongs to the iso pump process
+    t.control_out(P.set_function_suspend(True))
+    assert dev.calls[-1] == ("ctrl", 0x01, 0x03, 0, 0x0300, None, 1000)
+    t.control_out(P.set_sel())
+    assert dev.calls[-1][5] == bytes([0x55, 0, 0x55, 0, 0, 0])
+    ch = P.CommandChannel(t)
+    assert P.parse_firmware_versions(ch.execute(P.read_firmware_versions)).main == "2.3.3913.0"
+    assert ("clear_halt", 0x02) in dev.calls  # the stalled read was retried
+    t.close()
+    assert claimed == []

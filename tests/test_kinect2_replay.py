@@ -156,3 +156,13 @@ def test_devices_explain_usb2_permissions_and_usbfs(monkeypatch):
     assert "usbfs memory limit: 16 MB" in out
     sensors = T.list_sensors(probe=False, ring_bytes=64 * 2**20)
     assert any("usbfs memory limit is 16 MB" in p for p in sensors[1].problems)
+
+
+def test_sensor_blobs_split_for_session_writers(raw_dir):
+    from legmocap.capture.kinect2.replay import split_sensor_blobs
+
+    src = open_source(f"kinect2-raw:{raw_dir}", Config())
+    sensor, blobs = split_sensor_blobs(src.sensor)
+    assert set(blobs) >= {"kinect2_p0_tables", "kinect2_depth_params"}
+    assert not any(isinstance(v, bytes) for v in sensor.extra.values())
+    assert sensor.extra["kinect2_table_rows"] == "output"

@@ -40,7 +40,9 @@ def test_angles_from_truth_landmarks_equal_commanded(body, motion):
     np.testing.assert_allclose(truth.q[:, :3], 0.5 * (lm["RASI"] + lm["LASI"]), atol=1e-9)
     np.testing.assert_allclose(np.degrees(truth.q[:, 6:]), truth.commanded_angles_deg, atol=1e-9)
     r = truth.segment_poses[..., :3, :3]
-    np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-9
+    )
     assert np.all(np.linalg.det(r) > 0.999)
 
 

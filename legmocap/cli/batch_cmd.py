@@ -80,7 +80,7 @@ def run(
 
     if sum(bool(x) for x in (workers, scheduler, cluster, serial)) > 1:
         raise click.UsageError("give at most one of --workers, --scheduler, --cluster, --serial")
-    study = read_manifest(manifest, base=ctx.obj.get("config"))
+    study = read_manifest(manifest, base_config=ctx.obj.get("config"))
     n = len(study.trials)
     quiet = bool(ctx.obj.get("quiet"))
     if not quiet:

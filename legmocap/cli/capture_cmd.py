@@ -8,21 +8,40 @@ import click
 
 
 @click.command("capture")
-@click.option("-o", "--out", "session", required=True, type=click.Path(path_type=Path),
-              help="Session file (created when missing, otherwise the recording is added).")
+@click.option(
+    "-o",
+    "--out",
+    "session",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Session file (created when missing, otherwise the recording is added).",
+)
 @click.option("--trial", "name", help="Recording name (default: background / scan / trial).")
 @click.option("--seconds", type=click.FloatRange(min=0, min_open=True), help="Record this long.")
 @click.option("--frames", type=click.IntRange(min=1), help="Record this many frames.")
-@click.option("--source", default="sim", show_default=True,
-              help="sim[:MOTION], kinect2[:SERIAL] or kinect2-raw:DIR.")
+@click.option(
+    "--source",
+    default="sim",
+    show_default=True,
+    help="sim[:MOTION], kinect2[:SERIAL] or kinect2-raw:DIR.",
+)
 @click.option("--background", is_flag=True, help="Record the background (subject out of view).")
 @click.option("--scan", is_flag=True, help="Record a scan (sensor moved around the subject).")
-@click.option("--preview", type=click.Path(path_type=Path),
-              help="Preview PNG refreshed every second (default: SESSION.preview.png).")
-@click.option("--level", type=click.Choice(("ideal", "clean", "realistic")),
-              help="Simulated source only: error level (default realistic).")
-@click.option("--body", type=click.Choice(("small", "medium", "large")),
-              help="Simulated source only: subject size.")
+@click.option(
+    "--preview",
+    type=click.Path(path_type=Path),
+    help="Preview PNG refreshed every second (default: SESSION.preview.png).",
+)
+@click.option(
+    "--level",
+    type=click.Choice(("ideal", "clean", "realistic")),
+    help="Simulated source only: error level (default realistic).",
+)
+@click.option(
+    "--body",
+    type=click.Choice(("small", "medium", "large")),
+    help="Simulated source only: subject size.",
+)
 @click.option("--seed", type=int, help="Simulated source only: random seed.")
 @click.pass_context
 def capture(
@@ -54,7 +73,9 @@ def capture(
         raise click.UsageError("--trial NAME is required for a trial")
     options = {}
     if source.split(":", 1)[0] == "sim":
-        options = {k: v for k, v in (("level", level), ("body", body), ("seed", seed)) if v is not None}
+        options = {
+            k: v for k, v in (("level", level), ("body", body), ("seed", seed)) if v is not None
+        }
     elif level or body or seed is not None:
         raise click.UsageError("--level, --body and --seed apply to the simulated source only")
     quiet = ctx.obj.get("quiet", False)

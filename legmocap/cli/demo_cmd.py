@@ -9,8 +9,13 @@ import click
 
 
 @click.command("demo")
-@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path),
-              help="Fresh output folder (default: ./legmocap-demo-<UTC time>).")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(path_type=Path),
+    help="Fresh output folder (default: ./legmocap-demo-<UTC time>).",
+)
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
 @click.pass_context
 def demo(ctx: click.Context, out_dir: Path | None, seed: int) -> None:

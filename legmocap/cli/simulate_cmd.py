@@ -10,23 +10,56 @@ _MOTIONS = ("flex90", "abduction", "rotation", "kick", "gait", "stand", "still")
 
 
 @click.command("simulate")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Output folder (created; must be empty).")
-@click.option("--motion", "motions", multiple=True, type=click.Choice(_MOTIONS),
-              help="Motion of a trial (repeat for several trials; default flex90).")
-@click.option("--body", default="medium", show_default=True,
-              type=click.Choice(("small", "medium", "large")), help="Subject size.")
-@click.option("--level", default="realistic", show_default=True,
-              type=click.Choice(("ideal", "clean", "realistic")),
-              help="ideal: no errors; clean: Kinect noise only; realistic: every effect.")
-@click.option("--fps", default="30", show_default=True, type=click.Choice(("30", "15")),
-              help="Frame rate.")
-@click.option("--seconds", type=click.FloatRange(min=0.1, max=600),
-              help="Trial length (default: the motion's length).")
-@click.option("--folders", is_flag=True,
-              help="Write recording folders (PNG + depth.txt) instead of session.h5.")
-@click.option("--scan-recording", "scan_frames", type=click.IntRange(0, 2000), default=0,
-              help="Also record a scan: N frames of a camera circling the subject.")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Output folder (created; must be empty).",
+)
+@click.option(
+    "--motion",
+    "motions",
+    multiple=True,
+    type=click.Choice(_MOTIONS),
+    help="Motion of a trial (repeat for several trials; default flex90).",
+)
+@click.option(
+    "--body",
+    default="medium",
+    show_default=True,
+    type=click.Choice(("small", "medium", "large")),
+    help="Subject size.",
+)
+@click.option(
+    "--level",
+    default="realistic",
+    show_default=True,
+    type=click.Choice(("ideal", "clean", "realistic")),
+    help="ideal: no errors; clean: Kinect noise only; realistic: every effect.",
+)
+@click.option(
+    "--fps", default="30", show_default=True, type=click.Choice(("30", "15")), help="Frame rate."
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(min=0.1, max=600),
+    help="Trial length (default: the motion's length).",
+)
+@click.option(
+    "--folders",
+    is_flag=True,
+    help="Write recording folders (PNG + depth.txt) instead of session.h5.",
+)
+@click.option(
+    "--scan-recording",
+    "scan_frames",
+    type=click.IntRange(0, 2000),
+    default=0,
+    help="Also record a scan: N frames of a camera circling the subject.",
+)
+@click.option("--no-scan", is_flag=True, help="Do not simulate the static scan.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
 @click.pass_context
 def simulate(
@@ -39,6 +72,7 @@ def simulate(
     seconds: float | None,
     folders: bool,
     scan_frames: int,
+    no_scan: bool,
     seed: int,
 ) -> None:
     """Simulate a session (background + one trial per --motion), the static scan
@@ -56,6 +90,7 @@ def simulate(
         seed=seed,
         folders=folders,
         scan_recording_frames=scan_frames,
+        scan=not no_scan,
     )
     quiet = ctx.obj.get("quiet", False)
     bar = {"stage": None, "bar": None}

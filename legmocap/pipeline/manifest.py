@@ -123,13 +123,13 @@ def _session_trials(session: Path) -> list[str]:
 
 
 def read_manifest(
-    path: str | Path, *, check_trials: bool = True, base: Config | None = None
+    path: str | Path, *, check_trials: bool = True, base_config: Config | None = None
 ) -> Study:
     """Read and validate ``study.toml``; relative paths resolve against its folder.
 
     Every config override is validated against the stage configs (the key is named on error);
     trials not listed are taken from the sessions; listed trials must exist in a session
-    (``check_trials=False`` skips opening the sessions). ``base`` is the configuration the
+    (``check_trials=False`` skips opening the sessions). ``base_config`` is the configuration the
     overrides apply to (default: the defaults; the CLI passes its ``--config`` file).
     A session that cannot be read does not fail the manifest: its trials are reported
     failed at run time (one entry named after the file when its trials are not listed).
@@ -148,7 +148,7 @@ def read_manifest(
         raise FormatError(f"{path}: unknown table [{unknown[0]}] (known: {', '.join(known)})")
     study_table = data.get("config", {})
     try:
-        config_from_dict(study_table, base)
+        config_from_dict(study_table, base_config)
     except ConfigError as exc:
         raise ConfigError(f"{path}: study config: {exc}") from None
     subjects_data = data.get("subjects")
@@ -188,7 +188,7 @@ def read_manifest(
             raise FormatError(f"{where}: body_mass_kg must be a positive number, got {mass!r}")
         subject_table = merge_tables(study_table, entry.get("config", {}))
         try:
-            subject_config = config_from_dict(subject_table, base)
+            subject_config = config_from_dict(subject_table, base_config)
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
         trial_config = entry.get("trial_config", {})
@@ -225,7 +225,7 @@ def read_manifest(
                 )
             table = merge_tables(subject_table, trial_config.get(name, {}))
             try:
-                cfg = config_from_dict(table, base)
+                cfg = config_from_dict(table, base_config)
             except ConfigError as exc:
                 raise ConfigError(f"{where}: trial {name}: {exc}") from None
             ref = references.get(name)

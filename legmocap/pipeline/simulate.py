@@ -54,6 +54,7 @@ class SimulationRequest:
     background_frames: int = 15
     scan: bool = True
     scan_recording_frames: int = 0
+    scan_spacing_m: float = 0.0025
     effects_overrides: dict = field(default_factory=dict)
 
     def effects(self, config: Config) -> SimEffects:
@@ -148,7 +149,9 @@ def simulate_session(
     scan_ply = scan_pp = None
     scan_truth: ScanTruth | None = None
     if request.scan:
-        scan_ply, scan_pp, scan_truth = _write_scan(out, body, effects, request.seed, progress)
+        scan_ply, scan_pp, scan_truth = _write_scan(
+            out, body, effects, request.seed, request.scan_spacing_m, progress
+        )
 
     session = None
     folders: list[Path] = []
@@ -244,14 +247,14 @@ def _write_folders(out, background, sims, progress) -> list[Path]:
     return written
 
 
-def _write_scan(out, body, effects, seed, progress):
+def _write_scan(out, body, effects, seed, spacing_m, progress):
     from legmocap.formats.landmarks import write_pp
     from legmocap.formats.ply import write_ply
     from legmocap.simulate.scan import simulate_scan
 
     if progress:
         progress("scan", 0, 1)
-    scan = simulate_scan(body, effects, seed=seed)
+    scan = simulate_scan(body, effects, seed=seed, spacing_m=spacing_m)
     ply = write_ply(out / "scan.ply", scan.points_m, normals=scan.normals)
     pp = write_pp(out / "scan.pp", scan.placed_landmarks, scan_name="scan.ply")
     if progress:

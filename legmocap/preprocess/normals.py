@@ -24,41 +24,40 @@ def orient_toward_camera(points_m: np.ndarray, normals: np.ndarray) -> np.ndarra
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _smallest_eigvec(c00, c01, c02, c11, c12, c22):  # pragma: no cover - jitted
-    # symmetric 3x3: smallest eigenvalue by the trigonometric method, then the eigenvector
-    # as the largest cross product of two rows of (C - lambda I)
-    p1 = c01 * c01 + c02 * c02 + c12 * c12
-    q = (c00 + c11 + c22) / 3.0
-    p2 = (c00 - q) ** 2 + (c11 - q) ** 2 + (c22 - q) ** 2 + 2.0 * p1
-    p = np.sqrt(p2 / 6.0)
-    if p < 1e-30:
-        return 0.0, 0.0, 1.0
-    b00, b11, b22 = (c00 - q) / p, (c11 - q) / p, (c22 - q) / p
-    b01, b02, b12 = c01 / p, c02 / p, c12 / p
-    detb = (
-        b00 * (b11 * b22 - b12 * b12)
-        - b01 * (b01 * b22 - b12 * b02)
-        + b02 * (b01 * b12 - b11 * b02)
+    # symmetric positive semi-definite 3x3: the smallest eigenvalue by Newton's method on
+    # the characteristic polynomial from 0 (monotone convergence from below the smallest
+    # root), then the eigenvector as the largest cross product of two rows of (C - l I)
+    c2 = c00 + c11 + c22
+    c1 = c00 * c11 + c00 * c22 + c11 * c22 - c01 * c01 - c02 * c02 - c12 * c12
+    c0 = (
+        c00 * (c11 * c22 - c12 * c12)
+        - c01 * (c01 * c22 - c12 * c02)
+        + c02 * (c01 * c12 - c11 * c02)
     )
-    r = detb / 2.0
-    if r <= -1.0:
-        phi = np.pi / 3.0
-    elif r >= 1.0:
-        phi = 0.0
-    else:
-        phi = np.arccos(r) / 3.0
-    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    lam = 0.0
+    if c1 > 1e-30:
+        for _ in range(4):
+            pv = ((c2 - lam) * lam - c1) * lam + c0
+            dp = (2.0 * c2 - 3.0 * lam) * lam - c1
+            if dp >= 0.0:
+                break
+            lam -= pv / dp
     a00, a11, a22 = c00 - lam, c11 - lam, c22 - lam
-    r0 = (a00, c01, c02)
-    r1 = (c01, a11, c12)
-    r2 = (c02, c12, a22)
     best = -1.0
     nx, ny, nz = 0.0, 0.0, 1.0
-    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
-        cx = u[1] * v[2] - u[2] * v[1]
-        cy = u[2] * v[0] - u[0] * v[2]
-        cz = u[0] * v[1] - u[1] * v[0]
+    # rows (a00, c01, c02), (c01, a11, c12), (c02, c12, a22)
+    for pair in range(3):
+        if pair == 0:
+            ux, uy, uz, vx, vy, vz = a00, c01, c02, c01, a11, c12
+        elif pair == 1:
+            ux, uy, uz, vx, vy, vz = a00, c01, c02, c02, c12, a22
+        else:
+            ux, uy, uz, vx, vy, vz = c01, a11, c12, c02, c12, a22
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        cz = ux * vy - uy * vx
         n2 = cx * cx + cy * cy + cz * cz
         if n2 > best:
             best = n2
@@ -69,7 +68,7 @@ def _smallest_eigvec(c00, c01, c02, c11, c12, c22):  # pragma: no cover - jitted
     return nx * s, ny * s, nz * s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _image_normals(index, points, radius, max_jump):  # pragma: no cover - jitted
     h, w = index.shape
     n = points.shape[0]

@@ -43,7 +43,7 @@ from scipy.spatial import cKDTree
 
 __all__ = ["mean_neighbour_distance", "outlier_thresholds", "statistical_inlier_mask"]
 
-_NBINS = 32
+_NBINS = 64
 _REL = 1e-9  # bounds closer than this to the threshold are settled exactly
 
 
@@ -105,11 +105,15 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
         c = gy[i] * ncx + gx[i]
         order[fill[c]] = i
         fill[c] += 1
-    ps = np.empty((n, 3), np.float64)  # the points in cell order: contiguous windows
+    # the points in cell order, one array per coordinate: contiguous windows
+    psx = np.empty(n, np.float64)
+    psy = np.empty(n, np.float64)
+    psz = np.empty(n, np.float64)
     for oi in range(n):
-        ps[oi, 0] = p[order[oi], 0]
-        ps[oi, 1] = p[order[oi], 1]
-        ps[oi, 2] = p[order[oi], 2]
+        psx[oi] = p[order[oi], 0]
+        psy[oi] = p[order[oi], 1]
+        psz[oi] = p[order[oi], 2]
+    d2b = np.empty(n, np.float64)
     # summed-area tables over the cells: count, sum of x, y, z, sum of |p|^2
     sat = np.zeros((5, ncy + 1, ncx + 1), np.float64)
     for i in range(n):
@@ -131,7 +135,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     stage = np.zeros(n, np.int8)
     buf = np.empty(n, np.float64)
     hc = np.zeros(_NBINS, np.int64)
-    hs = np.zeros(_NBINS, np.float64)
+    sq = np.sqrt(np.arange(_NBINS + 1) / _NBINS)
     for oi in range(n):
         i = order[oi]
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
@@ -177,52 +181,54 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                 cy0 = max(0, int(np.floor((yn[i] - dy - y0) / cs)) - 1)
                 cy1 = min(ncy - 1, int(np.floor((yn[i] + dy - y0) / cs)) + 1)
             r2 = rad * rad
+            inv = _NBINS / r2
             c = 0
-            s = 0.0
             for b in range(_NBINS):
                 hc[b] = 0
-                hs[b] = 0.0
             for cy in range(cy0, cy1 + 1):
-                # the cells cx0..cx1 of a row hold a contiguous run of the sorted points
-                for oj in range(start[cy * ncx + cx0], start[cy * ncx + cx1 + 1]):
-                    if oj == oi:
-                        continue
-                    ex = ps[oj, 0] - px
-                    ey = ps[oj, 1] - py
-                    ez = ps[oj, 2] - pz
-                    d2 = ex * ex + ey * ey + ez * ez
-                    if full or d2 <= r2:
-                        d = np.sqrt(d2)
-                        buf[c] = d
+                # the cells cx0..cx1 of a row hold a contiguous run of the sorted points:
+                # squared distances first (a branch-free loop the compiler vectorises)
+                lo = start[cy * ncx + cx0]
+                hi = start[cy * ncx + cx1 + 1]
+                for oj in range(lo, hi):
+                    ex = psx[oj] - px
+                    ey = psy[oj] - py
+                    ez = psz[oj] - pz
+                    d2b[oj - lo] = ex * ex + ey * ey + ez * ez
+                for jj in range(hi - lo):
+                    d2 = d2b[jj]
+                    if (full or d2 <= r2) and lo + jj != oi:
+                        buf[c] = d2
                         c += 1
-                        s += d
                         if not full:
-                            bb = int(d / rad * _NBINS)
+                            bb = int(d2 * inv)
                             if bb >= _NBINS:
                                 bb = _NBINS - 1
                             hc[bb] += 1
-                            hs[bb] += d
             if full:
                 kk = min(k, c)
                 if kk == 0:
                     break
-                part = np.sort(buf[:c])
+                part = np.sqrt(np.sort(buf[:c]))
                 keep[i] = part[:kk].sum() / kk <= t
                 stage[i] = 5
                 break
             if c >= k:
+                # bins of squared distance: bin b holds distances in [sq[b], sq[b+1]] R
                 cum = 0
-                ssum = 0.0
+                slb = 0.0
+                sub = 0.0
                 lb = 0.0
                 ub = 0.0
                 for b in range(_NBINS):
                     if cum + hc[b] >= k:
                         m = k - cum
-                        lb = (ssum + m * (b * rad / _NBINS)) / k
-                        ub = (ssum + m * hs[b] / hc[b]) / k
+                        lb = (slb + m * sq[b] * rad) / k
+                        ub = (sub + m * sq[b + 1] * rad) / k
                         break
                     cum += hc[b]
-                    ssum += hs[b]
+                    slb += hc[b] * sq[b] * rad
+                    sub += hc[b] * sq[b + 1] * rad
                 stage[i] = 2
                 if ub <= t * (1.0 - _REL):
                     keep[i] = True
@@ -230,12 +236,21 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                     keep[i] = False
                 else:
                     stage[i] = 3
-                    part = np.partition(buf[:c], k - 1)
-                    keep[i] = part[:k].sum() / k <= t
+                    part = np.sqrt(np.partition(buf[:c], k - 1)[:k])
+                    keep[i] = part.sum() / k <= t
                 break
+            slb = 0.0
+            for b in range(_NBINS):
+                slb += hc[b] * sq[b] * rad
+            if (slb + (k - c) * rad) / k > t * (1.0 + _REL):
+                stage[i] = 4
+                break  # outlier (by a lower bound of the distance sum)
+            s = 0.0
+            for jj in range(c):
+                s += np.sqrt(buf[jj])
             if (s + (k - c) * rad) / k > t * (1.0 + _REL):
                 stage[i] = 4
-                break  # outlier
+                break  # outlier (by the exact distance sum)
             rad *= 2.0
     return keep, stage
 

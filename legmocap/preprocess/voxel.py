@@ -18,7 +18,7 @@ def voxel_average(
 
     Returns (points (m, 3), normals (m, 3) or None): the mean point of every occupied voxel,
     in the order of the voxels' keys; normals, when given, are averaged and renormalised
-    (a voxel whose normals cancel keeps the normal of its first point).
+    (a voxel whose normals cancel keeps the normal of one of its points).
     """
     p = np.asarray(points_m, float)
     if len(p) == 0:
@@ -27,18 +27,23 @@ def voxel_average(
     idx -= idx.min(axis=0)
     dims = idx.max(axis=0) + 1
     keys = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
-    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    m = len(uniq)
-    counts = np.bincount(inverse, minlength=m).astype(float)
-    out = np.empty((m, 3))
-    for a in range(3):
-        out[:, a] = np.bincount(inverse, weights=p[:, a], minlength=m) / counts
+    order = np.argsort(keys)
+    sk = keys[order]
+    starts = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
+    m = len(starts)
+    if m == len(p):  # every point alone in its voxel: nothing to average
+        out = p[order]
+        if normals is None:
+            return out, None
+        nrm = np.asarray(normals, float)[order]
+        return out, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    counts = np.diff(np.append(starts, len(p))).astype(float)
+    out = np.add.reduceat(p[order], starts, axis=0) / counts[:, None]
+    first = order[starts]
     if normals is None:
         return out, None
     nrm = np.asarray(normals, float)
-    nout = np.empty((m, 3))
-    for a in range(3):
-        nout[:, a] = np.bincount(inverse, weights=nrm[:, a], minlength=m)
+    nout = np.add.reduceat(nrm[order], starts, axis=0)
     length = np.linalg.norm(nout, axis=1)
     bad = length < 1e-9
     nout[bad] = nrm[first[bad]]

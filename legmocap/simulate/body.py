@@ -208,9 +208,7 @@ def _leg_sweep(
         (s_end, 0.030, 0.030, 0.030, 0.030),
     ]
     widths = profile([(r[0], *(g * np.array(r[1:]))) for r in rows])
-    sw = Sweep(
-        centre=path, axes=axes, widths=widths, s0=0.0, s1=s_end, cap0_m=0.045, cap1_m=0.03
-    )
+    sw = Sweep(centre=path, axes=axes, widths=widths, s0=0.0, s1=s_end, cap0_m=0.045, cap1_m=0.03)
     return sw, s_k, s_a
 
 
@@ -385,7 +383,7 @@ def build_body(size: BodySize | str = "medium") -> Body:
     lm["RMT5"] = caster.hit(c_mt5, flat, "RMT5")
     c_heel = fsw.centre(np.array([0.2 * l_foot]))[0]
     c_heel[1] = 0.032 * hs
-    lm["RHEE"] = caster.hit(c_heel, -fdir, "RHEE")
+    lm["RHEE"] = caster.hit(c_heel - 0.3 * fdir, fdir, "RHEE")  # from behind: outer surface
     # perineum: under the trunk, just right of the midline
     caster = _Caster([trunk])
     lm["RPER"] = caster.hit(np.array([hip[0], 0.3, 0.012 * hs]), [0, 1, 0], "RPER")
@@ -415,10 +413,18 @@ def build_body(size: BodySize | str = "medium") -> Body:
         tip = wr + np.array([0.0, -0.1079 * height, 0.0])
         arm_joints[side] = (sh, el, wr)
         arm_parts += [
-            (f"{side}_upper_arm", f"{side}uarm", _limb_sweep(sh + [0, 0.03, 0], el, 0.048 * g, 0.04 * g)),
-            (f"{side}_forearm", f"{side}farm", _limb_sweep(el + [0, 0.02, 0], wr, 0.04 * g, 0.027 * g)),
+            (
+                f"{side}_upper_arm",
+                f"{side}uarm",
+                _limb_sweep(sh + [0, 0.03, 0], el, 0.048 * g, 0.04 * g),
+            ),
+            (
+                f"{side}_forearm",
+                f"{side}farm",
+                _limb_sweep(el + [0, 0.02, 0], wr, 0.04 * g, 0.027 * g),
+            ),
             (f"{side}_hand", f"{side}hand", _limb_sweep(wr, tip, 0.03 * hs, 0.02 * hs, flat=0.4)),
-        ]  # fmt: skip
+        ]
 
     # --- bones (rest frames) ---
     T = np.tile(np.eye(4), (len(BONES), 1, 1))
@@ -451,9 +457,7 @@ def build_body(size: BodySize | str = "medium") -> Body:
     for name, (v, t) in (("neck", neck), ("head", head)):
         parts.append((name, v, t, rigid("pelvis", len(v)), np.full(len(v), 4)))
     for prefix, (v, t), mirror_sign in (("", leg, 1.0), ("l", lleg, -1.0)):
-        w, seg = _leg_weights(
-            v * np.array([1.0, 1.0, mirror_sign]), hip, kc, ac, prefix, frames
-        )
+        w, seg = _leg_weights(v * np.array([1.0, 1.0, mirror_sign]), hip, kc, ac, prefix, frames)
         if prefix:
             seg = np.full(len(v), SEGMENT_IDS["other"])
         parts.append((f"{'left' if prefix else 'right'}_leg", v, t, w, seg))

@@ -38,16 +38,12 @@ def axial_sigma_m(z_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
 
 
 def incidence_angle(normals: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """Angle (rad) between unit surface normals (..., 3) and the lines of sight (..., 3)
-    (rays need not be unit vectors)."""
-    r = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
-    c = np.einsum("...i,...i->...", r, normals)
+    """Angle (rad) between unit surface normals (..., 3) and the unit lines of sight (..., 3)."""
+    c = np.einsum("...i,...i->...", rays, normals)
     return np.arccos(np.clip(np.abs(c), 0.0, 1.0))
 
 
-def add_axial_noise(
-    z_m: np.ndarray, theta_rad: np.ndarray, rng: np.random.Generator
-) -> np.ndarray:
+def add_axial_noise(z_m: np.ndarray, theta_rad: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """z + N(0, sigma_z(z, theta)) where z > 0."""
     valid = z_m > 0
     out = z_m.copy()
@@ -83,7 +79,7 @@ def add_flying_pixels(
     (> 30 mm) with a 3x3 range > 100 mm, with ``filter_efficiency`` (the IR-amplitude part of
     the real rule is not simulated).
     """
-    z = np.where(z_m > 0, z_m, 8.0)
+    z = np.where(z_m > 0, z_m, 8.0).astype(np.float32)
     far = z.copy()
     best = np.zeros_like(z)
     for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):

@@ -156,16 +156,22 @@ class Renderer:
             label = room.label.copy()
         else:
             z = np.full((h, w), np.inf)
-            normals = np.zeros((h, w, 3))
-            label = np.full((h, w), NO_HIT, np.int8)
-        for n, d, lab in self.planes if room is None else ():
-            denom = directions @ n
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = -d / denom
-            hit = (t > 0) & (t < z)
-            z[hit] = t[hit]
-            normals[hit] = n if d < 0 else -n
-            label[hit] = lab
+            which = np.full((h, w), -1, np.int8)
+            dx, dy = directions[..., 0], directions[..., 1]
+            for k, (n, d, _) in enumerate(self.planes):
+                denom = dx * n[0] + dy * n[1] + directions[..., 2] * n[2]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t = -d / denom
+                hit = (t > 0) & (t < z)
+                z[hit] = t[hit]
+                which[hit] = k
+            table = np.zeros((len(self.planes) + 1, 3))
+            labels = np.full(len(self.planes) + 1, NO_HIT, np.int8)
+            for k, (n, d, lab) in enumerate(self.planes):
+                table[k] = n if d < 0 else -n  # toward the camera (the origin)
+                labels[k] = lab
+            normals = table[which]
+            label = labels[which]
         if self.scene is not None:
             u0, u1, v0, v1 = self.window
             sub = directions[v0:v1, u0:u1]
@@ -182,16 +188,14 @@ class Renderer:
                 nw = normals[v0:v1, u0:u1]
                 nw[hit] = nb[hit]
                 label[v0:v1, u0:u1][hit] = self.tri_labels[pid[hit]]
-        if room is None:
-            flip = np.einsum("hwi,hwi->hw", normals, directions) > 0
-            normals[flip] *= -1
-        else:  # the room's normals face the camera already; only the body window can flip
+        if self.scene is not None:  # room normals face the camera; only body ones can flip
             u0, u1, v0, v1 = self.window
             nw = normals[v0:v1, u0:u1]
             flip = np.einsum("hwi,hwi->hw", nw, directions[v0:v1, u0:u1]) > 0
             nw[flip] *= -1
         z[~np.isfinite(z)] = 0.0  # z component of every direction is 1: t is the depth
         return RenderResult(z, normals, label, directions)
+
 
 def body_to_camera(T_body_camera: np.ndarray) -> np.ndarray:
     """``T_camera_body`` from ``T_body_camera``."""

@@ -122,13 +122,32 @@ def skin_vertices(
     """
     v = body.vertices_m if displaced_rest_m is None else displaced_rest_m
     m = poses @ invert_transform(body.T_body_bone)  # (B, 4, 4) rest -> posed
-    w = body.weights
-    used = np.flatnonzero(w.any(axis=0))
     out = np.zeros_like(v)
-    for b in used:
-        wb = w[:, b]
-        sel = wb > 0
-        out[sel] += wb[sel, None] * (v[sel] @ m[b, :3, :3].T + m[b, :3, 3])
+    for b, idx, wb in _bone_vertices(body):
+        if wb is None:  # rigidly attached vertices
+            out[idx] += v[idx] @ m[b, :3, :3].T + m[b, :3, 3]
+        else:
+            out[idx] += wb[:, None] * (v[idx] @ m[b, :3, :3].T + m[b, :3, 3])
+    return out
+
+
+_BONE_VERTICES: dict[int, tuple[np.ndarray, list]] = {}
+
+
+def _bone_vertices(body: Body) -> list:
+    """Per bone: (bone, vertex indices, weights or None when all are 1), cached per body."""
+    key = id(body.weights)
+    hit = _BONE_VERTICES.get(key)
+    if hit is not None and hit[0] is body.weights:
+        return hit[1]
+    out = []
+    w = body.weights
+    for b in np.flatnonzero(w.any(axis=0)):
+        idx = np.flatnonzero(w[:, b] > 0)
+        wb = w[idx, b]
+        out.append((int(b), idx, None if np.all(wb == 1.0) else wb))
+    _BONE_VERTICES.clear()
+    _BONE_VERTICES[key] = (body.weights, out)
     return out
 
 

@@ -60,7 +60,10 @@ def standing_track(body: Body, arms: str = "folded") -> PoseTrack:
 def _posed_parts(body: Body, effects: SimEffects) -> np.ndarray:
     coeffs = {}
     if effects.scan_tissue_mismatch:
-        coeffs = {"radial_thigh": effects.scan_tissue_m, "radial_shank": -0.5 * effects.scan_tissue_m}
+        coeffs = {
+            "radial_thigh": effects.scan_tissue_m,
+            "radial_shank": -0.5 * effects.scan_tissue_m,
+        }
     rest = displaced_rest(body, coeffs)
     poses = bone_poses(body, standing_track(body))[0]
     return skin_vertices(body, poses, rest)
@@ -97,7 +100,9 @@ def simulate_scan(
         mesh.compute_vertex_normals()
         n_pts = int(mesh.get_surface_area() / spacing_m**2 * 1.6)
         o3d.utility.random.seed(int(rng.integers(0, 2**31)))
-        pc = mesh.sample_points_uniformly(number_of_points=max(n_pts, 100), use_triangle_normal=True)
+        pc = mesh.sample_points_uniformly(
+            number_of_points=max(n_pts, 100), use_triangle_normal=True
+        )
         p = np.asarray(pc.points)
         n = np.asarray(pc.normals)
         keep = (p[:, 1] > 0.01) & (p[:, 1] < top)
@@ -173,7 +178,9 @@ def _place_landmarks(
         nrm = closest["primitive_normals"].numpy()[0].astype(float)
         a = unit(np.cross(nrm, [0.0, 1.0, 0.0]) + 1e-9)
         b = np.cross(nrm, a)
-        moved = p + effects.landmark_sigma_m * (rng.standard_normal() * a + rng.standard_normal() * b)
+        moved = p + effects.landmark_sigma_m * (
+            rng.standard_normal() * a + rng.standard_normal() * b
+        )
         back = scene.compute_closest_points(o3d.core.Tensor(moved[None].astype(np.float32)))
         out[name] = back["points"].numpy()[0].astype(float)
     return out
@@ -187,7 +194,9 @@ def scan_camera_path(
     centre = np.array([0.0, 0.55 * body.T_body_bone[1, 1, 3], 0.0])
     out = []
     for a in np.radians(np.linspace(0.0, sweep_deg, n_frames)):
-        eye = np.array([np.sin(a) * radius_m, 1.05 * body.T_body_bone[1, 1, 3], np.cos(a) * radius_m])
+        eye = np.array(
+            [np.sin(a) * radius_m, 1.05 * body.T_body_bone[1, 1, 3], np.cos(a) * radius_m]
+        )
         z = unit(centre - eye)
         x = unit(np.cross([0.0, -1.0, 0.0], z))
         y = np.cross(z, x)

@@ -117,9 +117,7 @@ class TrialSimulator:
             self._prepare_tissue(duration_s)
         parts = self.body.part_names
         self._left = np.isin(self.body.part, [parts.index("left_leg"), parts.index("left_foot")])
-        self._right = np.isin(
-            self.body.part, [parts.index("right_leg"), parts.index("right_foot")]
-        )
+        self._right = np.isin(self.body.part, [parts.index("right_leg"), parts.index("right_foot")])
 
     @property
     def sensor(self) -> SensorInfo:
@@ -193,7 +191,10 @@ class TrialSimulator:
     def _unit_rays(self) -> np.ndarray:
         if getattr(self, "_rays_unit", None) is None:
             r = np.concatenate(
-                [self.intrinsics.pixel_rays(), np.ones(self.intrinsics.pixel_rays().shape[:2] + (1,))],
+                [
+                    self.intrinsics.pixel_rays(),
+                    np.ones(self.intrinsics.pixel_rays().shape[:2] + (1,)),
+                ],
                 axis=-1,
             )
             self._rays_unit = r / np.linalg.norm(r, axis=-1, keepdims=True)
@@ -225,25 +226,24 @@ class TrialSimulator:
         return res
 
     def _smear(self, res: RenderResult, t: float, rng: np.random.Generator) -> RenderResult:
-        """The 9 phase images of a Kinect v2 frame are sequential: where the scene moves by
-        more than ``smear_threshold_m`` within the exposure, a pixel decodes one of the
-        sub-exposure depths (or a mix of two), not the centre one (Sarbolandi et al. 2015)."""
+        """The phase images of a Kinect v2 frame are taken one after the other
+        (Sarbolandi et al. 2015): where the scene moves by more than ``smear_threshold_m``
+        within the exposure, the sub-exposures see different depths. Such a pixel decodes
+        to the mean of the sub-exposure depths (a mixed, "smeared" value) or, in half of
+        the cases, fails the decoder's consistency checks and has no reading."""
         fx = self.effects
         half = 0.5 * fx.smear_exposure_s
         if self._max_displacement(max(0.0, t - half), t + half) < fx.smear_threshold_m:
             return res  # nothing moves far enough within the exposure
         subs = [self._renderer(max(0.0, t + dt)) for dt in (-half, half)]
-        zs = [res.z_m] + [s.cast(s.rays(), room=self._room()).z_m for s in subs]
-        stack = np.stack(zs)
+        stack = np.stack([res.z_m] + [s.cast(s.rays(), room=self._room()).z_m for s in subs])
+        valid = stack > 0
         moving = (np.abs(stack[1:] - stack[0]).max(0) > fx.smear_threshold_m) | (
-            (stack > 0).any(0) & ~(stack > 0).all(0)
+            valid.any(0) & ~valid.all(0)
         )
-        pick = rng.integers(0, 3, size=res.z_m.shape)
-        w = rng.random(res.z_m.shape)
-        a = np.take_along_axis(stack, pick[None], 0)[0]
-        b = np.take_along_axis(stack, ((pick + 1) % 3)[None], 0)[0]
-        mixed = np.where((a > 0) & (b > 0), w * a + (1 - w) * b, a)
-        z = np.where(moving, mixed, res.z_m)
+        mean = np.where(valid.all(0), stack.mean(0), 0.0)
+        lost = rng.random(res.z_m.shape) < 0.5
+        z = np.where(moving, np.where(lost, 0.0, mean), res.z_m)
         return RenderResult(z, res.normals, res.label, res.directions)
 
     def _max_displacement(self, t0: float, t1: float) -> float:
@@ -258,7 +258,9 @@ class TrialSimulator:
         moved = []
         for k in range(2):
             m = poses[k] @ inv(self.body.T_body_bone)
-            moved.append(np.einsum("nb,bni->ni", w, v @ np.swapaxes(m[:, :3, :3], 1, 2) + m[:, None, :3, 3]))
+            moved.append(
+                np.einsum("nb,bni->ni", w, v @ np.swapaxes(m[:, :3, :3], 1, 2) + m[:, None, :3, 3])
+            )
         return float(np.linalg.norm(moved[1] - moved[0], axis=1).max())
 
     def _multipath(self, res: RenderResult, ren: Renderer) -> RenderResult:
@@ -306,7 +308,8 @@ class TrialSimulator:
         if fx.depth_offset:
             z = np.where(
                 z > 0,
-                z + noise.systematic_error_m(
+                z
+                + noise.systematic_error_m(
                     z, fx.offset_m, fx.wiggle_amplitude_m, fx.wiggle_period_m
                 ),
                 0.0,

@@ -123,7 +123,7 @@ class SegmentIndex:
 
     def nearest(self, local: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Nearest model point index (-1 = none) and distance (inf) for local points (n, 3)."""
-        n = len(local)
+        len(local)
         if self.grid is None:
             d, i = self.tree.query(local, k=1, distance_upper_bound=max_distance_m)
             i = np.where(np.isfinite(d), i, -1)

@@ -21,7 +21,7 @@ import numpy as np
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
-from legmocap.geometry.rotations import euler_zxy, matrix_to_rotvec, make_transform
+from legmocap.geometry.rotations import euler_zxy, make_transform, matrix_to_rotvec
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.chain import ChainState, chain_state, continuous_rotvec
 from legmocap.tracking.closest import ModelIndex
@@ -62,7 +62,9 @@ def _poses(x: np.ndarray) -> np.ndarray:
                      for k in range(4)])  # fmt: skip
 
 
-def full_to_q(model: ArticulatedModel, x: np.ndarray, q_ref: np.ndarray | None = None) -> np.ndarray:
+def full_to_q(
+    model: ArticulatedModel, x: np.ndarray, q_ref: np.ndarray | None = None
+) -> np.ndarray:
     """q (11,) nearest the full coordinates x (the joint constraints are imposed here)."""
     P = _poses(x)
     Rp, Rt, Rs, Rf = (P[k, :3, :3] for k in range(4))

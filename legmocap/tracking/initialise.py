@@ -86,7 +86,8 @@ def global_hypotheses(
     Rotations: the model's long axis (foot to pelvis at the scan pose) on the camera's up
     direction when it is known (``up``, the floor normal), otherwise on the cloud's principal
     axis both ways and tilted by +-12 deg about two axes (the cloud may lean, and may hold
-    the whole body); each turned to ``n_angles`` angles about that axis. Translations: a grid along the cloud's long axis and across the image
+    the whole body); each turned to ``n_angles`` angles about that axis. Translations: a
+    grid along the cloud's long axis and across the image
     around the centroid (the cloud may hold the whole body), the depth of each set so the
     model's camera-facing points sit on the observed depth. Each placement is scored by
     the fraction of its visible points the depth image confirms minus the fraction that
@@ -228,7 +229,10 @@ def initialise(
     if initial_q is not None:
         res = solve_lm(model, index, frame, initial_q, config, intrinsics,
                        max_iterations=full_iters)  # fmt: skip
-        if res.stats.inlier_ratio >= config.min_inlier_ratio and res.stats.rmse_m <= config.max_rmse_m:
+        if (
+            res.stats.inlier_ratio >= config.min_inlier_ratio
+            and res.stats.rmse_m <= config.max_rmse_m
+        ):
             return res
     sub = FrameData(
         frame.points[:: max(1, len(frame.points) // 400)],

@@ -76,7 +76,10 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
                 loc[a] = v
             beyond = False
             for c in range(cut_o.shape[1]):
-                if loc[0] * cut_n[s, c, 0] + loc[1] * cut_n[s, c, 1] + loc[2] * cut_n[s, c, 2] > cut_o[s, c]:
+                if (
+                    loc[0] * cut_n[s, c, 0] + loc[1] * cut_n[s, c, 1] + loc[2] * cut_n[s, c, 2]
+                    > cut_o[s, c]
+                ):
                     beyond = True
             if beyond:
                 continue

@@ -59,7 +59,9 @@ class SolveResult:
     stats: FitStats
 
 
-def fit_stats(distances: np.ndarray, segment: np.ndarray, n_points: int, inlier_m: float) -> FitStats:
+def fit_stats(
+    distances: np.ndarray, segment: np.ndarray, n_points: int, inlier_m: float
+) -> FitStats:
     """Statistics of the data-to-model matches (inliers: matched within inlier_m)."""
     inl = np.isfinite(distances) & (distances <= inlier_m) & (segment >= 0)
     n_in = int(inl.sum())
@@ -99,7 +101,7 @@ def solve_lm(
     lam = config.lm_damping
     stats = None
     it = 0
-    for it in range(1, iters + 1):
+    for it in range(1, iters + 1):  # noqa: B007 (reported as iterations)
         state = chain_state(model, q)
         dt = data_to_model(state, index, frame.points, config)
         stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)

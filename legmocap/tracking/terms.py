@@ -175,6 +175,16 @@ def data_to_model(
     """Normal equations of the data-to-model term (see module docstring)."""
     seg, _, dist, xm_all, nw_all = correspondences(state, index, points, config)
     ok = seg >= 0
+    if config.max_tangential_m > 0 and ok.any():
+        # a match far along the surface lies past the model's edge (a cut, a hole, another
+        # body part): it says nothing about the pose and would drag the segment sideways
+        e_all = xm_all - points
+        dn = np.einsum("ij,ij->i", e_all, nw_all)
+        tang2 = np.einsum("ij,ij->i", e_all, e_all) - dn * dn
+        edge = ok & (tang2 > config.max_tangential_m**2)
+        ok &= ~edge
+        seg = np.where(edge, -1, seg)
+        dist = np.where(edge, np.inf, dist)
     p = points[ok]
     s = seg[ok]
     xm = xm_all[ok]
@@ -298,11 +308,16 @@ def prior_rows(
     """Temporal prior (toward q_pred) and soft joint limits, weights relative to ``scale``."""
     lever = np.array([1.0, 1, 1] + [LEVER_M] * 8)
     rows_A, rows_r, rows_w = [], [], []
-    if q_pred is not None and config.temporal_prior_weight > 0:
+    if q_pred is not None and (config.temporal_prior_weight > 0 or config.pelvis_prior_weight > 0):
         e = increment_between(q_pred, q)
+        w = np.full(11, config.temporal_prior_weight * scale)
+        # the pelvis is the least observed segment in a lateral view (its far side is never
+        # seen, most of its near side is cut off at the hip): its orientation leans harder
+        # on the prediction
+        w[3:6] = max(config.pelvis_prior_weight, config.temporal_prior_weight) * scale
         rows_A.append(np.diag(lever))
         rows_r.append(lever * e)
-        rows_w.append(np.full(11, config.temporal_prior_weight * scale))
+        rows_w.append(w)
     if config.joint_limit_weight > 0:
         lo, hi = JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1]
         qj = q[6:11]

@@ -87,7 +87,9 @@ class Tracker:
         floor_plane: np.ndarray | None = None,
     ) -> None:
         if len(model.segments) != 4:
-            raise TrackingError(f"model {model.subject_id!r}: expected 4 segments, got {len(model.segments)}")
+            raise TrackingError(
+                f"model {model.subject_id!r}: expected 4 segments, got {len(model.segments)}"
+            )
         if initial_q is not None:
             initial_q = np.asarray(initial_q, float)
             if initial_q.shape != (N_COORDINATES,) or not np.all(np.isfinite(initial_q)):
@@ -170,8 +172,9 @@ class Tracker:
         self._failures = 0
         if self._good:
             res = SolveResult(
-                q=np.concatenate([res.q[:3], _continuous(res.q[3:6], self._good[-1][1][3:6]),
-                                  res.q[6:]]),  # fmt: skip
+                q=np.concatenate(
+                    [res.q[:3], _continuous(res.q[3:6], self._good[-1][1][3:6]), res.q[6:]]
+                ),  # fmt: skip
                 converged=res.converged,
                 iterations=res.iterations,
                 stats=res.stats,
@@ -185,8 +188,15 @@ class Tracker:
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
                 results.append(
-                    solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
-                             max_iterations=max(cfg.max_iterations, 20))  # fmt: skip
+                    solve_lm(
+                        self.model,
+                        self.index,
+                        frame,
+                        q,
+                        cfg,
+                        self.intrinsics,
+                        max_iterations=max(cfg.max_iterations, 20),
+                    )  # fmt: skip
                 )
             best = best_of(results)
             if self._ok(best):

@@ -163,14 +163,53 @@ def _bilateral(a, b, gauss, threshold, ec, max_edge, fa, fb, edge_ok):
             edge_ok[r, c] = True if (c == 0 or c == W - 1) else ok[c]
 
 
+def _atan_coefficients() -> tuple[float, ...]:
+    """atan(t) = t * P(t^2) on [0, 1], P of degree 11 (error < 1e-9 rad)."""
+    t = np.linspace(0.0, 1.0, 2001)
+    s = t * t
+    y = np.where(t > 0, np.arctan(t) / np.where(t > 0, t, 1.0), 1.0)
+    fit = np.polynomial.chebyshev.Chebyshev.fit(s, y, 11)
+    return tuple(float(c) for c in fit.convert(kind=np.polynomial.Polynomial).coef)
+
+
+_ATAN = _atan_coefficients()
+A0, A1, A2, A3, A4, A5, A6, A7, A8, A9, A10, A11 = _ATAN
+
+
 @numba.njit(cache=True, inline="always")
 def _phase(av, bv):
-    ph = math.atan2(bv, av)
-    if ph < 0:
-        ph += 2.0 * math.pi
-    if ph != ph:
-        ph = 0.0
-    return ph
+    """atan2(b, a) wrapped to [0, 2 pi), 0 for a = b = 0 (polynomial, no libm call)."""
+    x = float(av)
+    y = float(bv)
+    ax = abs(x)
+    ay = abs(y)
+    mx = max(ax, ay)
+    if not mx > 0:  # also NaN
+        return 0.0
+    t = min(ax, ay) / mx
+    s = t * t
+    p = A11
+    p = p * s + A10
+    p = p * s + A9
+    p = p * s + A8
+    p = p * s + A7
+    p = p * s + A6
+    p = p * s + A5
+    p = p * s + A4
+    p = p * s + A3
+    p = p * s + A2
+    p = p * s + A1
+    p = p * s + A0
+    r = t * p
+    if ay > ax:
+        r = 0.5 * math.pi - r
+    if x < 0:
+        r = math.pi - r
+    if y < 0:
+        r = -r
+    if r < 0:
+        r += 2.0 * math.pi
+    return r
 
 
 @numba.njit(parallel=True, cache=True, fastmath=FAST)
@@ -220,11 +259,16 @@ def _stage2(a, b, amp_raw, z_table, x_table, k, depth, ir_sum_out, ir_out):
                 norm = n8 * n8 + n6 * n6 + n7 * n7
                 if t9 < 0:
                     t10 = 0.0
-                ir_x = ir_min if k[3] > 0 else ir_max
-                conf = math.exp((math.log(ir_x) * k[3] * 0.301030 + k[4]) * 3.321928)
-                conf = min(k[6], max(k[5], conf))
-                if conf * conf < norm:
+                # the confidence bound lies in [min_conf^2, max_conf^2]: log/exp only
+                # when norm falls in between
+                if norm > k[6] * k[6]:
                     t10 = 0.0
+                elif norm > k[5] * k[5]:
+                    ir_x = ir_min if k[3] > 0 else ir_max
+                    conf = math.exp((math.log(ir_x) * k[3] * 0.301030 + k[4]) * 3.321928)
+                    conf = min(k[6], max(k[5], conf))
+                    if conf * conf < norm:
+                        t10 = 0.0
             zt = z_table[r, c]
             dl = zt * t10
             md = t10 * (6250.0 / 3.0) * 2.0

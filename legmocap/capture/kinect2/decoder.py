@@ -28,6 +28,7 @@ from legmocap.capture.kinect2.protocol import DepthCameraParams
 from legmocap.capture.kinect2.stream import FRAME_BYTES, SUBIMAGE_BYTES
 from legmocap.capture.kinect2.tables import (
     HEIGHT,
+    P0_SCALE,
     UNAMBIGUOUS_DIST_MM,
     WIDTH,
     lut11to16,
@@ -70,6 +71,8 @@ class DecoderParams:
     edge_aware_filter: bool = True
     table_rows: str = "output"
     mirror: bool = False
+    #: P0 units -> radians (libfreenect2 0.000031 pi; KeckCAVES 2 pi / 65536: unverified)
+    p0_scale: float = P0_SCALE
 
 
 _GAUSS = np.array(
@@ -160,7 +163,7 @@ class DepthDecoder:
         self.depth_params = depth_params
         self.lut = lut11to16()
         self.x_table, self.z_table = xz_tables(depth_params, self.params.table_rows)
-        self.cos, self.sin = trig_tables(p0_tables)
+        self.cos, self.sin = trig_tables(p0_tables, self.params.p0_scale)
         if backend == "auto":
             try:
                 from legmocap.capture.kinect2 import _numba_kernels  # noqa: F401

@@ -197,6 +197,7 @@ class Kinect2Source:
         self.decoder: DepthDecoder | None = None
         self.sensor: SensorInfo | None = None  # type: ignore[assignment]
         self._stats = StreamStats()
+        self._stats_time = -1e9
         self.stop_error: Exception | None = None
 
     def __enter__(self) -> Kinect2Source:
@@ -235,9 +236,17 @@ class Kinect2Source:
             device.close()
 
     @property
+    def provides_raw(self) -> bool:
+        """Frames carry ``raw`` bytes (``raw=True``)."""
+        return self.raw
+
+    @property
     def dropped_frames(self) -> int:
-        if self.device is not None:
+        """Frames the sensor sent that were lost (refreshed at most twice a second)."""
+        now = time.monotonic()
+        if self.device is not None and now - self._stats_time > 0.5:
             self._stats = self.device.transport.stream_stats()
+            self._stats_time = now
         return self._stats.dropped_frames
 
     def frames(self) -> Iterator[DepthFrame]:

@@ -4,8 +4,8 @@ pyusb 1.3 keeps one iso transfer in flight and hides per-packet lengths, so the 
 uses python-libusb1 (``usb1``): a ring of asynchronous transfers, each of many
 33,792-byte packets, resubmitted from the completion callback. The ring is pumped in its
 own process (:func:`pump_main`) so that a slow Python consumer cannot starve it; completed
-raw frames go through a small shared-memory ring, and the newest frame wins when the
-consumer falls behind (counted as dropped).
+raw frames go through a small shared-memory ring of 4 slots; a frame that completes while
+every slot is still held by the consumer is dropped and counted.
 
 :class:`IsoPacketHandler` is the completion callback; it walks the per-packet descriptors
 and always advances the buffer offset by each packet's *requested* length (libfreenect2's
@@ -278,7 +278,11 @@ class IsoPumpClient:
             name="kinect2-iso-pump",
         )
         self._proc.start()
-        self._call(None, start_timeout_s)
+        try:
+            self._call(None, start_timeout_s)
+        except BaseException:
+            self.close()
+            raise
 
     def _call(self, cmd, timeout_s: float = 5.0):
         if cmd is not None:
@@ -322,4 +326,7 @@ class IsoPumpClient:
             self._proc.terminate()
             self._proc.join(1.0)
         self._shm.close()
-        self._shm.unlink()
+        try:
+            self._shm.unlink()
+        except FileNotFoundError:
+            pass

@@ -50,6 +50,7 @@ __all__ = [
     "decoder_from_blobs",
     "decoder_params_from_config",
     "sensor_info_from_blobs",
+    "split_sensor_blobs",
     "RawReplaySource",
     "open_raw_replay_source",
 ]
@@ -168,6 +169,16 @@ def sensor_info_from_blobs(
     return SensorInfo(model, serial, decoder.intrinsics, firmware, extra)
 
 
+def split_sensor_blobs(sensor: SensorInfo) -> tuple[SensorInfo, dict[str, bytes]]:
+    """(sensor without the bytes in ``extra``, the bytes): for session writers that keep
+    ``extra`` as JSON and the responses as blobs (``add_sensor_blob``)."""
+    import dataclasses
+
+    blobs = {k: bytes(v) for k, v in sensor.extra.items() if isinstance(v, bytes | bytearray)}
+    rest = {k: v for k, v in sensor.extra.items() if k not in blobs}
+    return dataclasses.replace(sensor, extra=rest), blobs
+
+
 class RawReplaySource:
     """A :class:`~legmocap.sensor.DepthSource` decoding a raw folder frame by frame.
 
@@ -210,6 +221,11 @@ class RawReplaySource:
     @property
     def dropped_frames(self) -> int:
         return self._dropped
+
+    @property
+    def provides_raw(self) -> bool:
+        """Frames carry ``raw`` bytes (``raw=True``)."""
+        return self.raw
 
     def __len__(self) -> int:
         return len(self._files)

@@ -85,7 +85,7 @@ def undistort(
         dy = (-jb * ex + ja * ey) / det
         x -= dx
         y -= dy
-        if max(np.abs(dx).max(), np.abs(dy).max()) < 1e-15:
+        if max(np.abs(dx).max(), np.abs(dy).max()) < 1e-13:
             break
     return x, y
 
@@ -108,10 +108,11 @@ def xz_tables(p: DepthCameraParams, rows: str = "output") -> tuple[np.ndarray, n
     return x_table, z_table
 
 
-def trig_tables(p0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def trig_tables(p0: np.ndarray, scale: float = P0_SCALE) -> tuple[np.ndarray, np.ndarray]:
     """(cos, sin), each (3, 3, 424, 512) float32 indexed [frequency, phase step]:
-    ``cos(p0 + theta_j)`` and ``sin(-(p0 + theta_j))`` with ``p0 = -P0 * 0.000031 pi``."""
-    p0 = -np.asarray(p0, np.float64) * P0_SCALE  # (3, H, W)
-    theta = np.asarray(PHASE_OFFSETS_RAD)[None, :, None, None]
+    ``cos(p0 + theta_j)`` and ``sin(-(p0 + theta_j))`` with ``p0 = -P0 * scale``
+    (libfreenect2: 0.000031 pi; KeckCAVES: 2 pi / 65536)."""
+    p0 = (-np.asarray(p0, np.float64) * scale).astype(np.float32)  # (3, H, W)
+    theta = np.asarray(PHASE_OFFSETS_RAD, np.float32)[None, :, None, None]
     angle = p0[:, None] + theta
-    return np.cos(angle).astype(np.float32), np.sin(-angle).astype(np.float32)
+    return np.cos(angle), np.sin(-angle)

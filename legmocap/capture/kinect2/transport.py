@@ -66,6 +66,36 @@ class UsbTimeoutError(UsbError):
     """A USB transfer timed out."""
 
 
+class SensorReenumerated(UsbError):
+    """The sensor re-enumerated after a reset (new address): find it again."""
+
+
+def iso_bytes_per_interval(dev) -> int | None:
+    """wBytesPerInterval of endpoint 0x84 (interface 1, alternate setting 1) from its
+    SuperSpeed endpoint companion descriptor (type 0x30), None when absent."""
+    try:
+        cfg = dev.get_active_configuration()
+    except Exception:  # noqa: BLE001 - unconfigured or inaccessible
+        try:
+            cfg = dev[0]
+        except Exception:  # noqa: BLE001
+            return None
+    try:
+        intf = cfg[(IR_INTERFACE, 1)]
+    except (KeyError, IndexError, ValueError, TypeError):
+        return None
+    for ep in intf:
+        if ep.bEndpointAddress != 0x84:
+            continue
+        extra = list(getattr(ep, "extra_descriptors", []) or [])
+        i = 0
+        while i + 1 < len(extra) and extra[i] > 0:
+            if extra[i + 1] == 0x30 and i + 5 < len(extra):
+                return extra[i + 4] | (extra[i + 5] << 8)
+            i += extra[i]
+    return None
+
+
 class Transport(Protocol):
     """What the protocol layer needs from the USB link to one sensor."""
 
@@ -194,6 +224,13 @@ def list_sensors(*, probe: bool = True, ring_bytes: int = 0) -> list[SensorEntry
                     f"{ring_bytes / 2**20:.1f} MB: raise "
                     "/sys/module/usbcore/parameters/usbfs_memory_mb (docs/kinect2.md)"
                 )
+            if accessible and speed >= 4:
+                per_interval = iso_bytes_per_interval(dev)
+                if per_interval is not None and per_interval < ISO_PACKET_BYTES:
+                    problems.append(
+                        f"endpoint 0x84 reserves {per_interval} bytes per interval, the depth "
+                        f"stream needs {ISO_PACKET_BYTES} (libusb or controller limit)"
+                    )
             serial = firmware = None
             if probe and accessible and speed >= 4:
                 try:
@@ -246,7 +283,12 @@ class UsbTransport:
         self._pump = None
         try:
             if reset:
-                dev.reset()
+                try:
+                    dev.reset()
+                except usb.core.USBError as exc:
+                    if getattr(exc, "backend_error_code", None) in (-4, -5):
+                        raise SensorReenumerated("the sensor re-enumerated after reset") from None
+                    raise
             try:
                 if dev.is_kernel_driver_active(CONTROL_INTERFACE):
                     dev.detach_kernel_driver(CONTROL_INTERFACE)
@@ -366,4 +408,25 @@ def open_usb_transport(serial: str | None = None, **options) -> UsbTransport:
     )
     if dev is None:
         raise CaptureError("the Kinect v2 disappeared while opening it")
-    return UsbTransport(dev, **options)
+    try:
+        return UsbTransport(dev, **options)
+    except SensorReenumerated:
+        # as libfreenect2 does: wait, enumerate again, open without a reset
+        import time
+
+        time.sleep(1.0)
+        again = [
+            s
+            for s in list_sensors(probe=serial is not None)
+            if s.usable and (serial is None or s.serial == serial)
+        ]
+        if not again:
+            raise CaptureError("the Kinect v2 did not come back after its USB reset") from None
+        entry = again[0]
+        dev = usb.core.find(
+            idVendor=VENDOR_ID,
+            idProduct=entry.product_id,
+            backend=libusb_backend(),
+            custom_match=lambda d: d.bus == entry.bus and d.address == entry.address,
+        )
+        return UsbTransport(dev, **{**options, "reset": False})

@@ -1,0 +1,164 @@
+"""The articulated tracker recovers known poses of a synthetic leg (see _tracking_fixtures)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
+
+from legmocap.config import TrackConfig
+from legmocap.errors import TrackingError
+from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
+from legmocap.models.articulated import forward_kinematics
+from legmocap.tracking import FrameFit, Tracker
+from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
+from legmocap.tracking.closest import model_index
+from legmocap.tracking.complex import full_to_q, q_to_full
+from legmocap.tracking.terms import correspondences
+
+#: the synthetic camera is upright: up is camera -y
+FLOOR = np.array([0.0, -1.0, 0.0, 0.65])
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return make_model()
+
+
+def motion(model, t: float) -> np.ndarray:
+    s = np.sin(2 * np.pi * 0.7 * t)
+    return pose(model, (20 + 20 * s, 5 * s, 8 * s), 30 + 30 * s, 5 * s, shift_m=(0.02 * s, 0, 0))
+
+
+def track(model, dense, times, noise_m, config=None, seed=1, **kw):
+    rng = np.random.default_rng(seed)
+    tracker = Tracker(model, config or TrackConfig(), INTRINSICS, floor_plane=FLOOR, **kw)
+    fits, truth = [], []
+    for t in times:
+        q = motion(model, t)
+        fits.append(tracker.step(render_cloud(model, dense, q, time_s=t, noise_m=noise_m, rng=rng)))
+        truth.append(q)
+    return fits, np.array(truth)
+
+
+def joint_errors_deg(fits, truth) -> np.ndarray:
+    return np.degrees(np.array([f.q[6:] for f in fits]) - truth[:, 6:])
+
+
+def test_noise_free_sequence_recovers_known_poses(leg):
+    model, dense = leg
+    fits, truth = track(model, dense, np.arange(12) / 30, noise_m=0.0)
+    assert all(f.status == "tracked" for f in fits)
+    err = joint_errors_deg(fits, truth)
+    assert np.sqrt(np.mean(err**2, axis=0)).max() < 0.5
+    assert np.abs(err).max() < 1.0
+    pelvis = np.array([f.q[:3] for f in fits]) - truth[:, :3]
+    assert np.abs(pelvis).max() < 0.005
+
+
+def test_kinect_noise_sequence_meets_the_clean_target(leg):
+    model, dense = leg
+    fits, truth = track(model, dense, np.arange(12) / 30, noise_m=0.002, seed=2)
+    err = joint_errors_deg(fits, truth)
+    assert np.sqrt(np.mean(err**2, axis=0)).max() <= 1.0
+    f = fits[-1]
+    assert isinstance(f, FrameFit) and f.converged and f.rmse_m < 0.005 and f.inlier_ratio > 0.9
+    assert f.segment_inliers.shape == (4,) and np.all(f.segment_inliers > 10)
+
+
+def test_joint_constraints_hold_exactly(leg):
+    model, dense = leg
+    fits, _ = track(model, dense, np.arange(4) / 30, noise_m=0.002)
+    for f in fits:
+        P = forward_kinematics(model, f.q)
+
+        def w(k, p, P=P):
+            return P[k, :3, :3] @ p + P[k, :3, 3]
+
+        assert np.allclose(w(0, model.hip_in_pelvis_m), w(1, model.hip_in_thigh_m), atol=1e-12)
+        assert np.allclose(w(1, model.knee_in_thigh_m), w(2, model.knee_in_shank_m), atol=1e-12)
+        assert np.allclose(w(2, model.ankle_in_shank_m), w(3, model.ankle_in_foot_m), atol=1e-12)
+        knee_t = P[1, :3, :3] @ model.knee_axis_thigh
+        knee_s = P[2, :3, :3] @ model.R0_thigh_shank.T @ model.knee_axis_thigh
+        assert np.allclose(knee_t, knee_s, atol=1e-12)
+
+
+def test_first_frame_found_without_a_guess_in_any_camera_pose(leg):
+    """Global registration: the model's scan frame is not the camera frame."""
+    model, dense = leg
+    q = pose(model, (35, 8, -5), 50, 10, shift_m=(0.1, -0.05, 0.2), pelvis_rot_deg=(0, 25, 0))
+    cloud = render_cloud(model, dense, q, noise_m=0.0015)
+    fit = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR).step(cloud)
+    assert fit.status == "tracked"
+    assert np.abs(np.degrees(fit.q[6:] - q[6:])).max() < 2.0
+
+
+def test_initial_pose_is_used_when_it_fits(leg):
+    model, dense = leg
+    q = motion(model, 0.0)
+    cloud = render_cloud(model, dense, q, noise_m=0.0)
+    near = q.copy()
+    near[6:] += np.radians(3.0)
+    fit = Tracker(model, TrackConfig(), INTRINSICS, initial_q=near).step(cloud)
+    assert fit.status == "tracked" and np.abs(np.degrees(fit.q[6:] - q[6:])).max() < 1.0
+    with pytest.raises(TrackingError):
+        Tracker(model, TrackConfig(), INTRINSICS, initial_q=np.zeros(5))
+
+
+def test_analytic_jacobian_matches_finite_differences(leg):
+    model, _ = leg
+    q = motion(model, 0.3)
+    st = chain_state(model, q)
+    for k, seg in enumerate(model.segments):
+        y = seg.points_m[:5]
+        x = y @ st.poses[k, :3, :3].T + st.poses[k, :3, 3]
+        J = point_jacobian(st, x, np.full(5, k))
+        for j in range(11):
+            d = np.zeros(11)
+            d[j] = 1e-7
+            P = forward_kinematics(model, apply_increment(q, d))[k]
+            num = (y @ P[:3, :3].T + P[:3, 3] - x) / 1e-7
+            np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
+
+
+def test_compiled_closest_points_agree_with_kdtree(leg):
+    model, dense = leg
+    q = motion(model, 0.2)
+    cloud = render_cloud(model, dense, q, noise_m=0.002)
+    cfg = TrackConfig()
+    st = chain_state(model, q)
+    s1, _, d1, _, _ = correspondences(st, model_index(model, method="grid"), cloud.points_m, cfg)
+    s2, _, d2, _, _ = correspondences(st, model_index(model, method="kdtree"), cloud.points_m, cfg)
+    both = (s1 >= 0) & (s2 >= 0)
+    assert both.mean() > 0.9
+    assert np.mean(s1[both] == s2[both]) > 0.97
+    assert np.mean(np.abs(d1[both] - d2[both]) < 1e-9) > 0.9
+    assert np.all(d1[both] >= d2[both] - 1e-12)  # the k-d tree is exact
+
+
+def test_full_coordinates_round_trip(leg):
+    model, _ = leg
+    q = motion(model, 0.4)
+    np.testing.assert_allclose(full_to_q(model, q_to_full(model, q), q), q, atol=1e-9)
+
+
+def test_complex_solver_tracks_a_short_sequence(leg):
+    model, dense = leg
+    cfg = dataclasses.replace(TrackConfig(), solver="complex", complex_max_evaluations=600)
+    fits, truth = track(model, dense, np.arange(3) / 30, noise_m=0.0, config=cfg)
+    assert all(f.tracked for f in fits)
+    assert fits[1].iterations > 56  # 2 x 28 starting points were evaluated
+    assert np.abs(joint_errors_deg(fits, truth)).max() < 12.0  # a baseline, not the tracker
+
+
+def test_pelvis_rotation_vector_stays_continuous(leg):
+    """q[3:6] is near a half turn for this camera: the tracker keeps it continuous."""
+    model, dense = leg
+    fits, truth = track(model, dense, np.arange(6) / 30, noise_m=0.0)
+    r = np.array([f.q[3:6] for f in fits])
+    assert np.abs(np.diff(r, axis=0)).max() < 0.1
+    for f, q in zip(fits, truth, strict=False):
+        dR = rotvec_to_matrix(f.q[3:6]) @ rotvec_to_matrix(q[3:6]).T
+        assert np.degrees(np.linalg.norm(matrix_to_rotvec(dR))) < 1.0

@@ -1,0 +1,122 @@
+"""Failure detection and recovery: every disturbance ends tracked again, frames in between
+marked (never invented)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _tracking_fixtures import (
+    INTRINSICS,
+    ProcessedCloud,
+    empty_cloud,
+    make_model,
+    pose,
+    render_cloud,
+)
+
+from legmocap.config import TrackConfig
+from legmocap.models.articulated import forward_kinematics
+from legmocap.tracking import Tracker
+
+FLOOR = np.array([0.0, -1.0, 0.0, 0.65])
+TOL_DEG = 2.0
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return make_model(seed=3)
+
+
+def motion(model, t):
+    s = np.sin(2 * np.pi * 0.7 * t)
+    return pose(model, (20 + 20 * s, 5 * s, 8 * s), 30 + 30 * s, 5 * s)
+
+
+def run(model, dense, plan, **kw):
+    """plan: list of (time_s, kind). Returns [(kind, status, max joint error deg or nan)]."""
+    rng = np.random.default_rng(5)
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR, **kw)
+    out = []
+    for t, kind in plan:
+        q = motion(model, t)
+        if kind == "zero":
+            cloud = empty_cloud(t)
+        elif kind == "hand":
+            thigh = forward_kinematics(model, q)[1]
+            centre = thigh[:3, 3] + np.array([0.0, 0.0, -0.15])
+            cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng,
+                                 occluder=(centre, 0.05))  # fmt: skip
+        elif kind == "away":  # the subject walks half out of view: only columns 0-150 kept
+            cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng,
+                                 keep_columns=(0, 150))  # fmt: skip
+        elif kind == "half":
+            cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng,
+                                 keep_columns=(0, 256))  # fmt: skip
+        elif kind == "junk":  # a frame of something else (a person walking past)
+            c = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
+            pts = rng.uniform([-0.6, -0.6, 2.0], [0.6, 0.6, 2.4], size=(3000, 3))
+            cloud = ProcessedCloud(pts, None, c.depth_m, c.foreground, t)
+        else:
+            cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
+        f = tracker.step(cloud)
+        err = np.degrees(np.abs(f.q[6:] - q[6:])).max() if f.tracked else np.nan
+        if not f.tracked:
+            assert np.all(np.isnan(f.q)), "an untracked frame must not carry a pose"
+        out.append((kind, f.status, err))
+    return out
+
+
+def assert_tracked_again(out, last_n=3):
+    for _kind, status, err in out[-last_n:]:
+        assert status in ("tracked", "reinitialised") and err < TOL_DEG, out
+
+
+def test_dropped_frames_and_a_timestamp_gap(leg):
+    model, dense = leg
+    times = np.arange(26) / 30
+    plan = [(t, "ok") for t in np.r_[times[:5], times[7:9], times[19:]]]  # 2 dropped, 0.33 s gap
+    out = run(model, dense, plan)
+    assert all(s == "tracked" and e < TOL_DEG for _, s, e in out), out
+
+
+def test_all_zero_frame_is_no_data(leg):
+    model, dense = leg
+    plan = [(i / 30, "zero" if i in (5, 6) else "ok") for i in range(12)]
+    out = run(model, dense, plan)
+    assert [s for k, s, _ in out if k == "zero"] == ["no_data", "no_data"]
+    assert_tracked_again(out, 5)
+
+
+def test_hand_in_front_of_the_thigh(leg):
+    model, dense = leg
+    plan = [(i / 30, "hand" if 4 <= i < 10 else "ok") for i in range(14)]
+    out = run(model, dense, plan)
+    for _kind, status, err in out:  # while occluded it is either tracked well or marked
+        assert (status in ("tracked", "reinitialised") and err < 3.0) or status == "failed", out
+    assert_tracked_again(out)
+
+
+def test_subject_out_of_view_for_a_while(leg):
+    model, dense = leg
+    plan = [(i / 30, "away" if 4 <= i < 12 else ("half" if i in (12, 13) else "ok"))
+            for i in range(20)]  # fmt: skip
+    out = run(model, dense, plan)
+    for kind, status, _ in out:
+        if kind == "away":
+            assert status in ("no_data", "failed"), out
+    assert_tracked_again(out)
+
+
+def test_junk_frame_is_marked_failed(leg):
+    model, dense = leg
+    plan = [(i / 30, "junk" if i == 4 else "ok") for i in range(8)]
+    out = run(model, dense, plan)
+    assert out[4][1] == "failed", out
+    assert_tracked_again(out, 3)
+
+
+def test_deliberately_wrong_first_pose(leg):
+    model, dense = leg
+    wrong = pose(model, (80, -30, 40), 100, 30, shift_m=(0.2, 0.1, 0.1))
+    out = run(model, dense, [(i / 30, "ok") for i in range(5)], initial_q=wrong)
+    assert_tracked_again(out, 5)
