@@ -199,7 +199,9 @@ def _mtimes(out: Path) -> dict[str, int]:
 
 def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_path):
     out = tmp_path / "out"
+    import time; t0 = time.time()
     outcomes = run_study(read_manifest(study), out, client=client)
+    print("PAR", time.time() - t0, outcomes)
     assert [o.trial for o in outcomes] == [f"{s}/{TRIAL}" for s in SUBJECTS]
     assert [o.status for o in outcomes] == ["done"] * 3, [o.error for o in outcomes]
     assert all(o.frames == 20 and o.frames_tracked > 0 for o in outcomes)
@@ -210,7 +212,9 @@ def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_
 
     # a rerun does no work
     before = _mtimes(out)
+    t0 = time.time()
     again = run_study(read_manifest(study), out, client=client)
+    print("AGAIN", time.time() - t0, again)
     assert [o.status for o in again] == ["skipped"] * 3
     assert [o.frames_tracked for o in again] == [o.frames_tracked for o in outcomes]
     assert _mtimes(out) == before
@@ -218,7 +222,9 @@ def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_
     # changing one trial's config redoes only that trial
     extra = {"S02": f"[subjects.trial_config.{TRIAL}]\ntrack = {{ max_iterations = 6 }}\n"}
     changed = _write_manifest(study.parent, "study_changed.toml", _entries(extra))
+    t0 = time.time()
     redo = run_study(read_manifest(changed), out, client=client)
+    print("REDO", time.time() - t0, redo)
     assert [o.status for o in redo] == ["skipped", "done", "skipped"]
     after = _mtimes(out)
     assert after["S01"] == before["S01"] and after["S03"] == before["S03"]

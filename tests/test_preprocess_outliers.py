@@ -70,6 +70,9 @@ def test_fast_is_exact_for_any_cell_size_and_small_clouds(cell: float) -> None:
     assert np.array_equal(
         statistical_inlier_mask(small, 150, 0.05), mean_neighbour_distance(small, 150) <= 0.05
     )
+    mean = mean_neighbour_distance(p, 150)
+    for tau in (1.0, 0.001, np.median(mean)):  # the whole cloud in range, nothing, half
+        assert np.array_equal(statistical_inlier_mask(p, 150, tau), mean <= tau)
     assert statistical_inlier_mask(p[:1], 150, 1.0).tolist() == [False]
     assert statistical_inlier_mask(p[:0], 150, 1.0).shape == (0,)
 

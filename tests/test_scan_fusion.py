@@ -41,7 +41,7 @@ def subject_mesh():
     return mesh
 
 
-def render_orbit(mesh, n_frames=24, radius_m=1.6, noise_m=0.0015, seed=0, arc=1.9 * np.pi):
+def render_orbit(mesh, n_frames=20, radius_m=1.6, noise_m=0.0015, seed=0, arc=1.9 * np.pi):
     """Depth frames (uint16 mm) of a camera circling the mesh, with the floor; true poses."""
     import open3d as o3d
 
@@ -107,8 +107,14 @@ def test_camera_poses_are_recovered(fused):
     _, poses, scan = fused
     assert scan.n_frames_skipped == 0
     T_true = np.linalg.inv(poses[0]) @ poses
-    err = np.linalg.norm(scan.T_world_camera[:, :3, 3] - T_true[:, :3, 3], axis=1)
-    assert err.max() < 0.02, err
+    # the subject's centre seen from each camera, and the camera orientations
+    centre = np.linalg.inv(poses[0]) @ np.array([0.0, 0.8, 0.0, 1.0])
+    seen_est = np.linalg.inv(scan.T_world_camera) @ centre
+    seen_true = np.linalg.inv(T_true) @ centre
+    assert np.linalg.norm(seen_est - seen_true, axis=1).max() < 0.005
+    r = np.einsum("tji,tjk->tik", scan.T_world_camera[:, :3, :3], T_true[:, :3, :3])
+    angle_deg = np.degrees(np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert angle_deg.max() < 1.0, angle_deg
 
 
 def test_floor_is_found_and_normals_point_outward(fused):

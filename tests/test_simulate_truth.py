@@ -88,3 +88,23 @@ def test_body_sizes_are_closed_and_anthropometric(size):
     assert b.landmarks_m["RKNE"][2] > b.landmarks_m["RKNM"][2]  # lateral is +Z (right)
     assert len(b.vertices_m) < 40000
     assert b.T_body_bone.shape == (len(BONES), 4, 4)
+
+
+def test_truth_file_scores_like_the_shared_sample(tmp_path, shared, body):
+    """The truth file has sample.npz's keys, and the independent ISB code of ../shared gives
+    the same angles from its landmarks."""
+    import importlib.util
+
+    from legmocap.formats.sim_truth import write_trial_truth
+
+    spec = importlib.util.spec_from_file_location("isb", shared / "data" / "isb.py")
+    isb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(isb)
+    sim = TrialSimulator(body, "rotation", fps=15.0)
+    path = write_trial_truth(tmp_path / "t.npz", sim.truth())
+    with np.load(shared / "data" / "truth" / "sample.npz") as ref, np.load(path) as ours:
+        assert set(ref.files) <= set(ours.files)
+        names = [str(n) for n in ours["names"]] + [str(n) for n in ours["jc_names"]]
+        markers = np.concatenate([ours["landmarks"], ours["joint_centres"]], axis=1)
+        angles = isb.angles(isb.as_dict(names, markers))  # degrees
+        np.testing.assert_allclose(angles, ours["angles"], atol=1e-6)

@@ -175,7 +175,9 @@ def _write_sensor(g: h5py.Group, sensor: SensorInfo) -> None:
     g.attrs["model"] = str(sensor.model)
     g.attrs["serial"] = str(sensor.serial)
     g.attrs["firmware"] = str(sensor.firmware)
-    g.attrs["extra_json"] = json.dumps(sensor.extra, sort_keys=True, default=str)
+    # bytes (e.g. Kinect v2 P0 tables) belong in sensor blobs (add_sensor_blob), not here
+    plain = {k: v for k, v in sensor.extra.items() if not isinstance(v, bytes | bytearray)}
+    g.attrs["extra_json"] = json.dumps(plain, sort_keys=True, default=str)
     k = sensor.intrinsics
     d = g.create_group("depth_intrinsics")
     d.attrs["width"] = np.int64(k.width)

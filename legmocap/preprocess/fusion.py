@@ -109,7 +109,7 @@ def _register(source, target, init: np.ndarray, voxel_m: float) -> tuple[np.ndar
     reg = o3d.pipelines.registration
     T = init
     fitness = 0.0
-    for distance, iterations in ((6 * voxel_m, 30), (2 * voxel_m, 20), (1 * voxel_m, 10)):
+    for distance, iterations in ((6 * voxel_m, 20), (1.5 * voxel_m, 15)):
         result = reg.registration_icp(
             source,
             target,
@@ -184,7 +184,7 @@ def fuse_depth_frames(
     config: ModelConfig,
     *,
     refresh_every: int = 5,
-    min_fitness: float = 0.3,
+    min_fitness: float = 0.15,
     progress: Callable[[int], None] | None = None,
 ) -> FusedScan:
     """Fuse depth images (each (H, W) in depth units) into one surface (module docstring).

@@ -135,7 +135,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     stage = np.zeros(n, np.int8)
     buf = np.empty(n, np.float64)
     hc = np.zeros(_NBINS, np.int64)
-    sq = np.sqrt(np.arange(_NBINS + 1) / _NBINS)
+    sqb = np.sqrt(np.arange(_NBINS + 1) / _NBINS)
     for oi in range(n):
         i = order[oi]
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
@@ -214,7 +214,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                 stage[i] = 5
                 break
             if c >= k:
-                # bins of squared distance: bin b holds distances in [sq[b], sq[b+1]] R
+                # bins of squared distance: bin b holds distances in [sqb[b], sqb[b+1]] R
                 cum = 0
                 slb = 0.0
                 sub = 0.0
@@ -223,12 +223,12 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                 for b in range(_NBINS):
                     if cum + hc[b] >= k:
                         m = k - cum
-                        lb = (slb + m * sq[b] * rad) / k
-                        ub = (sub + m * sq[b + 1] * rad) / k
+                        lb = (slb + m * sqb[b] * rad) / k
+                        ub = (sub + m * sqb[b + 1] * rad) / k
                         break
                     cum += hc[b]
-                    slb += hc[b] * sq[b] * rad
-                    sub += hc[b] * sq[b + 1] * rad
+                    slb += hc[b] * sqb[b] * rad
+                    sub += hc[b] * sqb[b + 1] * rad
                 stage[i] = 2
                 if ub <= t * (1.0 - _REL):
                     keep[i] = True
@@ -241,7 +241,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                 break
             slb = 0.0
             for b in range(_NBINS):
-                slb += hc[b] * sq[b] * rad
+                slb += hc[b] * sqb[b] * rad
             if (slb + (k - c) * rad) / k > t * (1.0 + _REL):
                 stage[i] = 4
                 break  # outlier (by a lower bound of the distance sum)

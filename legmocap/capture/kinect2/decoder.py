@@ -94,7 +94,7 @@ def sensor_intrinsics(params: DepthCameraParams, mirror: bool = False) -> Camera
     if mirror:
         cx, p2 = params.cx - 0.5, params.p2
     else:
-        cx, p2 = (WIDTH - 0.5) - params.cx, -params.p2
+        cx, p2 = (WIDTH - 0.5) - params.cx, (-params.p2 if params.p2 else 0.0)
     return CameraIntrinsics(
         width=WIDTH,
         height=HEIGHT,

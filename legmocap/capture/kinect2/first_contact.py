@@ -117,7 +117,7 @@ class WallReport:
     @property
     def most_level(self) -> WallFit:
         """Smallest pitch: the right orientation when the sensor was levelled (spirit level)
-        in front of a plumb wall. A wrong orientation tilts the wall by about 1 degree."""
+        in front of a plumb wall. A wrong orientation tilts the wall by 0.5-2 degrees."""
         return min(self.fits, key=lambda f: abs(f.pitch_deg))
 
 
