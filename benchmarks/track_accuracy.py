@@ -124,10 +124,11 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
     key = f"{motion}-{size}-{level}-{kw.get('duration_s')}-" + "-".join(kw.get("overrides") or {})
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
-        return pickle.loads(path.read_bytes())
+        return SimulatedCase(**pickle.loads(path.read_bytes()))
     case = simulate_case(motion, size, level, **kw)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps(case))
+    fields = {f.name: getattr(case, f.name) for f in dataclasses.fields(case)}
+    path.write_bytes(pickle.dumps(fields))
     return case
 
 
@@ -204,13 +205,12 @@ ABLATIONS = {
     "no edge (tangential) rejection": {"max_tangential_m": 0.0},
     "no per-segment weighting": {"weight_by_point_count": False},
     "point-to-point 50 %": {"point_to_plane_weight": 0.5},
-    "no temporal prior": {"temporal_prior_weight": 0.0},
-    "temporal prior x10": {"temporal_prior_weight": 0.05},
+    "no temporal prior": {"temporal_prior_weight": 0.0, "pelvis_prior_weight": 0.0},
+    "pelvis prior as the others": {"pelvis_prior_weight": 0.005, "pelvis_velocity_factor": 1.0},
+    "no first-frame pose prior": {"init_pose_prior_weight": 0.0},
     "huber -> tukey kernel": {"robust_kernel": "tukey"},
     "k-d tree closest points": {"closest_points": "kdtree"},
-    "3000 data points": {"max_data_points": 3000},
-    "pelvis prior x10": {"pelvis_prior_weight": 0.05},
-    "pelvis prior x100": {"pelvis_prior_weight": 0.5},
+    "1500 data points": {"max_data_points": 1500},
 }
 
 

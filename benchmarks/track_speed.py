@@ -8,8 +8,10 @@ included, the processing and tracking times per frame, and the ratio of the two 
 
 The process is pinned to one core (``os.sched_setaffinity``), BLAS / OpenMP / numba / Open3D
 use one thread (environment variables set before numpy is imported, and threadpoolctl when
-it is installed). The first frame of each solver (initialisation, JIT warm-up) is timed
-apart from the steady-state rate.
+it is installed). Times are the process's CPU time (``time.process_time``: what one core
+delivers, robust to other load on a shared machine), with the wall-clock rate beside them.
+The first frame of each solver (initialisation, JIT warm-up) is timed apart from the
+steady-state rate; "(all)" includes it.
 
 Usage::
 
@@ -85,18 +87,20 @@ def _run(solver: str, model, intrinsics, background, frames) -> dict:
 
     proc = FrameProcessor(intrinsics, background, PreprocessConfig())
     tracker = Tracker(model, dataclasses.replace(TrackConfig(), solver=solver), intrinsics)
-    t_proc, t_track, statuses, n_points = [], [], {}, []
+    t_proc, t_track, statuses, n_points, wall = [], [], {}, [], []
     for depth, t in frames:
-        t0 = time.perf_counter()
+        w0 = time.perf_counter()
+        t0 = time.process_time()
         cloud = proc.process(depth, t)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         fit = tracker.step(cloud)
-        t2 = time.perf_counter()
+        t2 = time.process_time()
+        wall.append(time.perf_counter() - w0)
         t_proc.append(t1 - t0)
         t_track.append(t2 - t1)
         n_points.append(cloud.n_points)
         statuses[fit.status] = statuses.get(fit.status, 0) + 1
-    p, k = np.array(t_proc), np.array(t_track)
+    p, k, w = np.array(t_proc), np.array(t_track), np.array(wall)
     steady = slice(1, None) if len(frames) > 1 else slice(None)
     return {
         "solver": solver,
@@ -106,6 +110,7 @@ def _run(solver: str, model, intrinsics, background, frames) -> dict:
         "track_ms": 1e3 * k[steady].mean(),
         "fps": 1.0 / (p[steady] + k[steady]).mean(),
         "fps_all": len(frames) / (p.sum() + k.sum()),
+        "fps_wall": 1.0 / w[steady].mean(),
         "points": float(np.mean(n_points)),
         "statuses": statuses,
     }
@@ -132,14 +137,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simulated {len(frames)} frames in {time.perf_counter() - t0:.1f} s (not timed)")
     rows = [_run(s, model, intr, background, frames) for s in args.solvers.split(",")]
     print(
-        f"\n{'solver':<9}{'frames':>7}{'points':>8}{'first ms':>10}{'proc ms':>9}"
-        f"{'track ms':>10}{'frames/s':>10}{'(all)':>8}  statuses"
+        "\nCPU time of this process (one thread; wall-clock frames/s too, which other load on"
+        " the core slows)"
+    )
+    print(
+        f"{'solver':<9}{'frames':>7}{'points':>8}{'first ms':>10}{'proc ms':>9}"
+        f"{'track ms':>10}{'frames/s':>10}{'(all)':>8}{'wall f/s':>10}  statuses"
     )
     for r in rows:
         print(
             f"{r['solver']:<9}{r['frames']:>7}{r['points']:>8.0f}{r['first_ms']:>10.0f}"
             f"{r['proc_ms']:>9.1f}{r['track_ms']:>10.1f}{r['fps']:>10.1f}{r['fps_all']:>8.1f}"
-            f"  {r['statuses']}"
+            f"{r['fps_wall']:>10.1f}  {r['statuses']}"
         )
     if len(rows) >= 2:
         a, b = rows[0], rows[1]

@@ -186,7 +186,13 @@ class TrackConfig:
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
     pelvis_prior_weight: float = _opt(
-        0.005, "pull of the pelvis orientation toward its prediction", ge=0
+        0.5, "pull of the pelvis orientation toward its prediction", ge=0
+    )
+    init_pose_prior_weight: float = _opt(
+        0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
+    )
+    pelvis_velocity_factor: float = _opt(
+        0.5, "share of the pelvis angular velocity kept in the prediction", ge=0, le=1
     )
     joint_limit_weight: float = _opt(10.0, "soft joint-limit penalty", ge=0)
     min_inlier_ratio: float = _opt(0.5, "a frame below this inlier ratio has failed", ge=0, le=1)
@@ -200,7 +206,7 @@ class TrackConfig:
     complex_penalty_weight: float = _opt(100.0, "constraint penalty weight (thesis: 100)", gt=0)
     complex_reflection: float = _opt(1.3, "Complex method reflection coefficient", gt=1)
     complex_max_evaluations: int = _opt(3000, "Complex method objective evaluations", ge=10)
-    max_data_points: int = _opt(1500, "data points per frame used by the solver (subsample)", ge=50)
+    max_data_points: int = _opt(3000, "data points per frame used by the solver (subsample)", ge=50)
     closest_points: str = _opt(
         "grid",
         "per-segment closest points: grid (DART-style field) or kdtree",

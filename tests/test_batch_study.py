@@ -3,7 +3,9 @@
 One short simulated session (20 frames at 15 Hz) is copied to three subjects; the study
 config makes tracking cheap (few iterations, few data points). The serial reference is run
 through the real CLI in a subprocess (``legmocap batch --serial``); the parallel runs must
-match it bit for bit (arrays of the HDF5 files, bytes of every exported file).
+match it bit for bit (arrays of the HDF5 files, bytes of every exported file). The serial
+run is interrupted with SIGINT (Ctrl-C) after its first trial and resumed, so the reference
+also checks that an interrupted and resumed study gives the same files.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -115,19 +118,40 @@ def study(simulated, tmp_path_factory) -> Path:
     return _write_manifest(folder, "study.toml", _entries())
 
 
+def _outputs_left(out: Path) -> list[str]:
+    return sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+
+
 @pytest.fixture(scope="module")
 def serial_out(study, tmp_path_factory) -> Path:
-    """The serial reference, run through the real CLI in a subprocess."""
+    """The serial reference, through the real CLI in a subprocess: interrupted (Ctrl-C)
+    after the first trial, then rerun to completion."""
     out = tmp_path_factory.mktemp("serial") / "out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "legmocap", "batch", str(study), "-o", str(out), "--serial"],
-        capture_output=True,
-        text=True,
-        timeout=400,
-    )
+    cmd = [sys.executable, "-m", "legmocap", "batch", str(study), "-o", str(out), "--serial"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = out / "S01" / TRIAL / "provenance.json"
+    try:
+        deadline = time.monotonic() + 300
+        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stdout[-2000:] + stderr[-2000:]
+    assert "legmocap: " in stderr  # one line: aborted
+    left = _outputs_left(out)
+    assert not [f for f in left if f.endswith(".part")], left  # nothing half-written
+    assert f"S01/{TRIAL}/result.h5" in left
+    assert f"S02/{TRIAL}/provenance.json" not in left
+
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    assert "3 of 3 trials ok" in proc.stdout
-    for sid in SUBJECTS:
+    assert "3 of 3 trials ok (1 up to date)" in proc.stdout
+    assert f"S01/{TRIAL}  skipped" in proc.stdout
+    for sid in SUBJECTS[1:]:
         assert f"{sid}/{TRIAL}  done" in proc.stdout
     return out
 
@@ -199,9 +223,7 @@ def _mtimes(out: Path) -> dict[str, int]:
 
 def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_path):
     out = tmp_path / "out"
-    import time; t0 = time.time()
     outcomes = run_study(read_manifest(study), out, client=client)
-    print("PAR", time.time() - t0, outcomes)
     assert [o.trial for o in outcomes] == [f"{s}/{TRIAL}" for s in SUBJECTS]
     assert [o.status for o in outcomes] == ["done"] * 3, [o.error for o in outcomes]
     assert all(o.frames == 20 and o.frames_tracked > 0 for o in outcomes)
@@ -212,9 +234,7 @@ def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_
 
     # a rerun does no work
     before = _mtimes(out)
-    t0 = time.time()
     again = run_study(read_manifest(study), out, client=client)
-    print("AGAIN", time.time() - t0, again)
     assert [o.status for o in again] == ["skipped"] * 3
     assert [o.frames_tracked for o in again] == [o.frames_tracked for o in outcomes]
     assert _mtimes(out) == before
@@ -222,9 +242,7 @@ def test_parallel_run_matches_serial_and_resumes(study, serial_out, client, tmp_
     # changing one trial's config redoes only that trial
     extra = {"S02": f"[subjects.trial_config.{TRIAL}]\ntrack = {{ max_iterations = 6 }}\n"}
     changed = _write_manifest(study.parent, "study_changed.toml", _entries(extra))
-    t0 = time.time()
     redo = run_study(read_manifest(changed), out, client=client)
-    print("REDO", time.time() - t0, redo)
     assert [o.status for o in redo] == ["skipped", "done", "skipped"]
     after = _mtimes(out)
     assert after["S01"] == before["S01"] and after["S03"] == before["S03"]
@@ -285,6 +303,7 @@ def test_batch_init_and_cli(study, serial_out, tmp_path):
     assert [s.id for s in found.subjects] == ["S01", "S02"]
     assert [t.key for t in found.trials] == [f"S01/{TRIAL}", f"S02/{TRIAL}"]
     assert found.subjects[0].scans == ((folder / "S01" / "scan.ply").resolve(),)
+    assert found.subjects[0].body_mass_kg == 72.0  # from the session
     res = runner.invoke(cli, ["batch", "init", str(folder)])
     assert res.exit_code == 1 and "exists already" in res.output
 
@@ -293,6 +312,12 @@ def test_batch_init_and_cli(study, serial_out, tmp_path):
     assert res.exit_code == 0, res.output
     assert res.output.count("skipped") == 3
     assert "3 of 3 trials ok (3 up to date)" in res.output
+
+    res = runner.invoke(cli, ["batch", str(study), "-o", str(serial_out), "--dry-run"])
+    assert res.exit_code == 0 and "0 of 3 trials to do" in res.output, res.output
+    res = runner.invoke(cli, ["batch", str(study), "-o", str(tmp_path / "new"), "--dry-run"])
+    assert res.exit_code == 0 and "3 of 3 trials to do" in res.output, res.output
+    assert not (tmp_path / "new").exists()
 
     res = runner.invoke(cli, ["batch", str(tmp_path / "nope.toml"), "-o", str(tmp_path / "o")])
     assert res.exit_code == 1

@@ -59,6 +59,15 @@ def test_capture_cli_trial_background_and_preview(tmp_path):
         assert s.trials["t1"].n_frames == 4
         assert s.background is not None and s.background.n_frames == 6
         assert s.sensor.model == "simulated Kinect v2"
+    r = CliRunner().invoke(
+        cli, ["capture", "-o", str(session), "--scan", "--frames", "3", "--level", "ideal"]
+    )
+    assert r.exit_code == 0, r.output
+    with open_session(session) as s:
+        scan = s.scans["scan"]
+        assert scan.n_frames == 3
+        # the camera moves around the subject: the frames differ a lot
+        assert np.mean(scan.depth(0) != scan.depth(2)) > 0.3
     r = CliRunner().invoke(cli, ["capture", "-o", str(session), "--trial", "t1", "--frames", "2"])
     assert r.exit_code == 1 and "exists already" in r.output
 

@@ -81,12 +81,10 @@ def test_origins_are_the_thesis_origins(model, scan):
         np.testing.assert_allclose(seg.T_scan_segment[:3, 3], expected[seg.name], atol=1e-12)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(
-    q=st.lists(
-        st.floats(-1.5, 1.5, allow_nan=False), min_size=11, max_size=11
-    ).map(np.array)
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
+@given(q=st.lists(st.floats(-1.5, 1.5, allow_nan=False), min_size=11, max_size=11).map(np.array))
 def test_joint_constraints_hold_for_any_q(model, q):
     poses = forward_kinematics(model, q)
     pelvis, thigh, shank, foot = poses
@@ -238,9 +236,11 @@ def _moved(landmarks, name, delta):
 def test_bad_landmarks_are_named_with_their_value(scan, change, words):
     points, normals, _, landmarks = scan
     T = build_model(points, normals, landmarks, CFG).segment("pelvis").T_scan_segment
-    cfg = dataclasses.replace(CFG, max_landmark_distance_m=1.0) if "knee above hip" in words or (
-        "RASI-LASI" in words
-    ) else CFG
+    cfg = (
+        dataclasses.replace(CFG, max_landmark_distance_m=1.0)
+        if "knee above hip" in words or ("RASI-LASI" in words)
+        else CFG
+    )
     with pytest.raises(ModelBuildError) as info:
         build_model(points, normals, change(landmarks, T), cfg)
     msg = str(info.value)

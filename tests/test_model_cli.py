@@ -136,6 +136,7 @@ def _write_bad(tmp_path, synthetic_files, what):
     elif what == "far":
         write_landmarks_csv(lm, {**landmarks, "RKNE": landmarks["RKNE"] + [0, 0, 0.04]})
     elif what == "knee_above_hip":
+
         def on_surface(xyz):
             return points[np.argmin(np.linalg.norm(points - xyz, axis=1))]
 

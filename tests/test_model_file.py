@@ -75,7 +75,9 @@ def test_round_trip_keeps_everything(model, tmp_path):
     )
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     subject=st.text(max_size=12),
     knee=st.floats(-3, 3, allow_nan=False),

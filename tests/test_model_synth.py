@@ -166,7 +166,9 @@ def synthetic_leg_scan(
     if T_scan_canonical is not None:
         points = transform_points(T_scan_canonical, points)
         normals = normals @ T_scan_canonical[:3, :3].T
-        landmarks = {k: transform_points(T_scan_canonical, v[None])[0] for k, v in landmarks.items()}
+        landmarks = {
+            k: transform_points(T_scan_canonical, v[None])[0] for k, v in landmarks.items()
+        }
     return points, normals, labels, landmarks
 
 

@@ -139,7 +139,66 @@ def test_undistort_depth_keeps_points(rng):
     depth = np.full((cam.height, cam.width), 1500, np.uint16)
     out = undistort_depth(depth, cam)
     assert out.dtype == np.float32
-    centre = out[cam.height // 2 - 20 : cam.height // 2 + 20, cam.width // 2 - 20 : cam.width // 2 + 20]
+    centre = out[
+        cam.height // 2 - 20 : cam.height // 2 + 20, cam.width // 2 - 20 : cam.width // 2 + 20
+    ]
     np.testing.assert_allclose(centre, 1.5, atol=1e-6)
     plain = undistort_depth(depth, CAMERA)
     np.testing.assert_allclose(plain, 1.5)
+
+
+@pytest.fixture(scope="module")
+def scan_session(tmp_path_factory):
+    from legmocap.formats.session import create_session
+    from legmocap.sensor import DepthFrame, SensorInfo
+
+    frames, _ = render_orbit(subject_mesh(), n_frames=4, arc=np.radians(12))
+    path = tmp_path_factory.mktemp("session") / "session.h5"
+    sensor = SensorInfo(model="test", serial="0", intrinsics=CAMERA)
+    with create_session(path, sensor, subject_id="S1") as s:
+        with s.add_recording("turn", kind="scan", fps=30.0) as rec:
+            for i, depth in enumerate(frames):
+                rec.append(DepthFrame(depth=depth, timestamp_s=i / 30.0, sequence=i))
+        with s.add_recording("walk", kind="trial", fps=30.0) as rec:
+            rec.append(DepthFrame(depth=frames[0], timestamp_s=0.0, sequence=0))
+    return path
+
+
+def test_scan_command_writes_a_ply(scan_session, tmp_path):
+    from click.testing import CliRunner
+
+    from legmocap.cli.main import cli
+    from legmocap.formats.ply import read_scan
+
+    out = tmp_path / "scan.ply"
+    result = CliRunner().invoke(cli, ["scan", str(scan_session), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "wrote" in result.output
+    scan = read_scan(out)
+    assert len(scan.points_m) > 5000 and scan.normals is not None
+
+
+def test_scan_command_errors_are_one_line(scan_session, tmp_path):
+    from click.testing import CliRunner
+
+    from legmocap.cli.main import cli
+
+    out = tmp_path / "scan.ply"
+    result = CliRunner().invoke(cli, ["scan", str(scan_session), "--trial", "nope", "-o", str(out)])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("legmocap: error:")
+    assert "no recording 'nope'" in lines[0] and "turn" in lines[0]
+    assert not out.exists()
+
+
+def test_scan_command_on_a_file_that_is_not_a_session(tmp_path):
+    from click.testing import CliRunner
+
+    from legmocap.cli.main import cli
+
+    bad = tmp_path / "x.h5"
+    bad.write_text("no")
+    result = CliRunner().invoke(cli, ["scan", str(bad), "-o", str(tmp_path / "s.ply")])
+    assert result.exit_code == 1 and result.output.startswith("legmocap: error:")
+    assert not (tmp_path / "s.ply").exists()

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import open3d as o3d
 from click.testing import CliRunner
 
 from legmocap.cli.main import cli
@@ -48,6 +49,12 @@ def test_session_with_scan_and_truth(tmp_path):
     placed = read_landmarks(out.scan_pp)
     err = [np.linalg.norm(placed[k] - st.landmarks_m[k]) for k in LANDMARKS]
     assert 0.0005 < np.mean(err) < 0.012  # a palpating person's error, about 5 mm
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        st.surface_vertices_m.astype(np.float32), st.surface_triangles.astype(np.uint32)
+    )
+    d = scene.compute_distance(o3d.core.Tensor(scan.points_m.astype(np.float32))).numpy()
+    assert np.median(d) < 0.0015 and np.quantile(d, 0.99) < 0.006  # smoothed, noisy, close
     counts = np.bincount(st.segment_ids, minlength=5)
     assert np.all(counts[:4] > 400)
 

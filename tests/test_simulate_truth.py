@@ -108,3 +108,25 @@ def test_truth_file_scores_like_the_shared_sample(tmp_path, shared, body):
         markers = np.concatenate([ours["landmarks"], ours["joint_centres"]], axis=1)
         angles = isb.angles(isb.as_dict(names, markers))  # degrees
         np.testing.assert_allclose(angles, ours["angles"], atol=1e-6)
+
+
+@pytest.mark.parametrize("size", ["small", "large"])
+def test_exact_angles_for_other_sizes(size):
+    truth = TrialSimulator(size, "flex90", fps=15.0).truth()
+    np.testing.assert_allclose(truth.angles_deg, truth.commanded_angles_deg, atol=1e-6)
+
+
+def test_landmarks_lie_on_the_outer_surface_of_the_scan(body):
+    """No landmark is hidden inside another part: each has a scan point (outer surface only,
+    4 mm spacing) within 6 mm."""
+    from scipy.spatial import cKDTree
+
+    from legmocap.simulate.effects import effects_preset
+    from legmocap.simulate.scan import simulate_scan
+
+    scan = simulate_scan(body, effects_preset("clean"), spacing_m=0.004)
+    d, _ = cKDTree(scan.points_m).query(np.stack(list(body.landmarks_m.values())))
+    assert d.max() < 0.006, dict(zip(body.landmarks_m, d.round(4), strict=True))
+    # the scan holds pelvis, thigh, shank and foot points in sensible proportions
+    counts = np.bincount(scan.truth.segment_ids, minlength=5)
+    assert counts[1] > counts[3] and counts[2] > counts[3] > 0 and counts[0] > 0

@@ -20,7 +20,10 @@ def batch() -> None:
 
     \b
     legmocap batch study.toml -o OUTDIR [--workers N | --scheduler ADDR | --cluster slurm]
-    legmocap batch init DIR
+    legmocap batch study.toml -o OUTDIR --dry-run     (check, list what would be done)
+    legmocap batch init DIR                           (write DIR/study.toml)
+
+    Rerunning skips what is up to date. See docs/cluster.md.
     """
 
 
@@ -53,6 +56,9 @@ def init(folder: str, force: bool) -> None:
     help="Start workers through dask-jobqueue with the manifest's [cluster] resources.",
 )
 @click.option("--serial", is_flag=True, help="Run in this process, without Dask.")
+@click.option(
+    "--dry-run", is_flag=True, help="Check the manifest and list what would be done; run nothing."
+)
 @click.pass_context
 def run(
     ctx: click.Context,
@@ -62,6 +68,7 @@ def run(
     scheduler: str | None,
     cluster: str | None,
     serial: bool,
+    dry_run: bool,
 ) -> None:
     """Build each subject's model once, then track, export and compare every trial.
 
@@ -75,7 +82,13 @@ def run(
         os.environ.setdefault(var, "1")
     from pathlib import Path
 
-    from legmocap.pipeline.batch import close_client, make_client, run_study, summary_table
+    from legmocap.pipeline.batch import (
+        close_client,
+        make_client,
+        plan_study,
+        run_study,
+        summary_table,
+    )
     from legmocap.pipeline.manifest import read_manifest
 
     if sum(bool(x) for x in (workers, scheduler, cluster, serial)) > 1:
@@ -85,6 +98,14 @@ def run(
     quiet = bool(ctx.obj.get("quiet"))
     if not quiet:
         click.echo(f"study {study.name}: {len(study.subjects)} subjects, {n} trials")
+    if dry_run:
+        plan = plan_study(study, out_dir)
+        width = max(len(k) for k, _ in plan)
+        for key, state in plan:
+            click.echo(f"{key.ljust(width)}  {state}")
+        todo = sum(state == "to do" for _, state in plan)
+        click.echo(f"{todo} of {n} trials to do")
+        return
     client = (
         None
         if serial

@@ -95,7 +95,15 @@ def capture(
         )
 
     if not quiet and source.startswith("sim"):
-        click.echo("preparing the simulated sensor ...", err=True)
+
+        def prerender(done: int, total: int) -> None:
+            click.echo(
+                f"\rpre-rendering the simulated sensor: {done}/{total} frames", nl=False, err=True
+            )
+            if done == total:
+                click.echo("", err=True)
+
+        options["progress"] = prerender
     try:
         summary = capture_recording(
             session, name, ctx.obj["config"], source=source, kind=kind, seconds=seconds,

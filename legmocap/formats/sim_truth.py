@@ -19,9 +19,10 @@ rest), ``floor_plane`` (4,) camera frame, ``extra_landmarks`` (T, k, 3) with
 
 A scan truth file holds the scan's per-point true segment ids (``segment_ids`` (n,) int8,
 ``segment_names``), the true landmarks (``landmarks`` (11, 3) and extras), the placed
-landmarks written to the ``.pp`` file (``placed_landmarks``), ``T_scan_body`` (4, 4) and,
-for scan recordings, ``camera_poses`` (k, 4, 4) ``T_scan_camera`` per frame and
-``camera_times``.
+landmarks written to the ``.pp`` file (``placed_landmarks``), ``T_scan_body`` (4, 4), the
+true surface of the scan pose (``surface_vertices`` (n, 3), ``surface_triangles`` (m, 3):
+closed parts that may overlap; distances to it measure a fused surface) and, for scan
+recordings, ``camera_poses`` (k, 4, 4) ``T_scan_camera`` per frame and ``camera_times``.
 """
 
 from __future__ import annotations
@@ -90,6 +91,8 @@ class ScanTruth:
     camera_poses: np.ndarray | None = None
     camera_times_s: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    surface_vertices_m: np.ndarray | None = None
+    surface_triangles: np.ndarray | None = None
 
 
 def _save(path: Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -204,6 +207,9 @@ def write_scan_truth(path: str | Path, truth: ScanTruth) -> Path:
     if truth.camera_poses is not None:
         arrays["camera_poses"] = truth.camera_poses
         arrays["camera_times"] = truth.camera_times_s
+    if truth.surface_vertices_m is not None:
+        arrays["surface_vertices"] = truth.surface_vertices_m
+        arrays["surface_triangles"] = np.asarray(truth.surface_triangles, np.int32)
     return _save(Path(path), arrays)
 
 
@@ -226,4 +232,6 @@ def read_scan_truth(path: str | Path) -> ScanTruth:
         camera_poses=d.get("camera_poses"),
         camera_times_s=d.get("camera_times"),
         meta=json.loads(str(d["meta"])) if "meta" in d else {},
+        surface_vertices_m=d.get("surface_vertices"),
+        surface_triangles=d.get("surface_triangles"),
     )

@@ -11,9 +11,10 @@ The planes follow the thesis (the method's model build):
   as perpendicular as that allows to the thigh's long axis RKJC -> RHJC.
 - ankle (shank-foot): through RAJC, containing RANK -> RAJC and as perpendicular as that
   allows to the shank's long axis RAJC -> RKJC.
-- navel: the pelvis is cut at the navel height, perpendicular to the pelvis's Y (superior)
-  axis: through the NAVEL landmark when given, else ``navel_height`` (or
-  ``ModelConfig.pelvis_top_above_asis_m``) above mid-ASIS.
+- navel: the pelvis is cut at the navel height, horizontally in the standing scan
+  (perpendicular to the leg's line RAJC -> RHJC): through the NAVEL landmark when given,
+  else through the point ``navel_height`` (or ``ModelConfig.pelvis_top_above_asis_m``)
+  above mid-ASIS along the pelvis Y axis.
 
 Points within the plane margins (``hip_plane_margin_m``, ``knee_plane_margin_m``,
 ``ankle_plane_margin_m``) on either side are dropped, as are the left leg (below the mirrored
@@ -115,6 +116,9 @@ def transition_planes(
     else:
         h = config.pelvis_top_above_asis_m if navel_height is None else float(navel_height)
         navel = mid_asis + h * y_p
+    # the cut is horizontal in the standing scan: perpendicular to the leg's RAJC -> RHJC
+    # line (the pelvis's own Y axis tilts with the pelvis, about 10 degrees)
+    up = unit(hjc - ajc)
     del x_p
     return {
         "hip": TransitionPlane("hip", hjc, n_hip, config.hip_plane_margin_m, "pelvis", "thigh"),
@@ -125,7 +129,7 @@ def transition_planes(
         "ankle": TransitionPlane(
             "ankle", ajc, n_ankle, config.ankle_plane_margin_m, "shank", "foot"
         ),
-        "navel": TransitionPlane("navel", navel, y_p, 0.0, "pelvis", "trunk"),
+        "navel": TransitionPlane("navel", navel, up, 0.0, "pelvis", "trunk"),
         "midline": TransitionPlane("midline", mid_asis, z_p, 0.0, "left", "right"),
     }
 

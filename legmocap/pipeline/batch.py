@@ -51,6 +51,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "TrialOutcome",
     "run_study",
+    "plan_study",
     "build_subject_model",
     "process_trial",
     "write_summary",
@@ -262,9 +263,12 @@ def process_trial(
                 int(s.get("frames_tracked", 0)),
                 float(s.get("fit_rmse_mm", float("nan"))),
             )
+        from legmocap.formats.session import open_session
         from legmocap.pipeline.export import export_result
         from legmocap.pipeline.track import track_session
 
+        with open_session(trial.session):  # an unreadable session fails here, by name
+            pass
         track_session(trial.session, model_path, result_path, trial.config, trials=[trial.name])
         with _replaced_folder(folder / "export") as stage:
             export_result(result_path, stage, trial.config, body_mass_kg=body_mass_kg)
@@ -381,6 +385,34 @@ def run_study(
     return result
 
 
+def plan_study(study: Study, out_dir: str | Path) -> list[tuple[str, str]]:
+    """What a run would do, without doing it: (trial key, "up to date" | "to do" |
+    "cannot run: ...") per trial, in manifest order (hashes the inputs, nothing else)."""
+    out = Path(out_dir).resolve()
+    plan = []
+    for subject in study.subjects:
+        folder = out / subject.id
+        model_path = folder / "model.h5"
+        old = _read_json(folder / "model.provenance.json")
+        model_ok = (
+            model_path.exists()
+            and old is not None
+            and old.get("inputs") == _model_provenance(subject)
+        )
+        for trial in subject.trials:
+            if trial.error:
+                plan.append((trial.key, f"cannot run: {trial.error}"))
+                continue
+            state = "to do"
+            if model_ok:
+                tfolder = out / trial.subject_id / trial.name
+                prov = _trial_provenance(trial, model_path, subject.body_mass_kg)
+                if _up_to_date(_read_json(tfolder / "provenance.json"), prov, tfolder):
+                    state = "up to date"
+            plan.append((trial.key, state))
+    return plan
+
+
 def write_summary(path: Path, outcomes: list[TrialOutcome]) -> None:
     """The final table as CSV (atomically)."""
     buf = io.StringIO()
@@ -436,12 +468,31 @@ def jobqueue_cluster(kind: str, resources: dict[str, Any] | None = None) -> tupl
     jobs = res.pop("jobs", 1)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"[cluster] jobs must be a positive integer, got {jobs!r}")
+    import inspect
+
+    from dask_jobqueue.core import Job, JobQueueCluster
+
+    cls = classes[kind]
+    known = {
+        name
+        for f in (cls.job_cls.__init__, Job.__init__, JobQueueCluster.__init__)
+        for name in inspect.signature(f).parameters
+    } - {"self", "scheduler", "name", "job_cls", "base_class_kwargs", "job_kwargs", "n_workers"}
+    known.discard("dashboard_address")  # dask-jobqueue wants it in scheduler_options
+    unknown = sorted(set(res) - known)
+    if unknown:
+        raise ConfigError(
+            f"[cluster] unknown key {unknown[0]!r} for {kind} "
+            f"(known: jobs, {', '.join(sorted(known))})"
+        )
     options = {"cores": 1, "memory": "4GB", "processes": 1, **res}
+    # the dashboard on a free port (8787 may be taken by another user of the login node)
+    options["scheduler_options"] = {"dashboard_address": ":0", **res.get("scheduler_options", {})}
     # every worker runs one task at a time with single-threaded numerics
     env = [f"export {v}=1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")]
     options["job_script_prologue"] = [*env, *options.get("job_script_prologue", [])]
     try:
-        return classes[kind](**options), jobs
+        return cls(**options), jobs
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"[cluster] {exc}") from None
 

@@ -1,6 +1,7 @@
 """Stream a depth source into a session: one recording (trial, background or scan).
 
-The source is opened with :func:`legmocap.pipeline.sources.open_source`; frames are appended
+The source is opened with :func:`legmocap.pipeline.sources.open_source`; the recording stores
+the sources' raw bytes (``DepthFrame.raw``) when its first frame carries them; frames are appended
 as they arrive (the session file is streamed, see ``docs/session-format.md``), a status is
 reported for every frame and a preview PNG is refreshed every
 ``CaptureConfig.preview_interval_s``. Ctrl-C (KeyboardInterrupt) stops the capture cleanly:
@@ -10,6 +11,7 @@ and the summary says so.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -88,7 +90,8 @@ def capture_recording(
     """Capture one recording from ``source`` into ``session_path`` (created when missing).
 
     Exactly one of ``seconds`` / ``frames`` limits the recording. For ``kind="background"``
-    a simulated source shows the empty room (``sim:background``).
+    a simulated source shows the empty room (``sim:background``), for ``kind="scan"`` a camera
+    circling the standing subject (``sim:scan``).
     """
     session_path = Path(session_path)
     if (seconds is None) == (frames is None):
@@ -107,6 +110,8 @@ def capture_recording(
     if source.split(":", 1)[0] == "sim":
         if kind == "background":
             spec = "sim:background"
+        elif kind == "scan":
+            spec = "sim:scan"
         target = frames if frames is not None else int(np.ceil(seconds * fps))
         options.setdefault("max_frames", target)
     src = open_source(spec, config, **options)
@@ -129,11 +134,15 @@ def capture_recording(
                 )
             )
             with writer as s:
-                with_raw = bool(getattr(src, "provides_raw", False))
+                stream = src.frames()
+                first = next(stream, None)  # the first frame tells whether raw bytes come
+                if first is None:
+                    raise CaptureError(f"source {spec!r} delivered no frames")
+                with_raw = first.raw is not None or bool(getattr(src, "provides_raw", False))
                 with s.add_recording(name, kind=kind, fps=fps, with_raw=with_raw) as rec:
                     start = time.monotonic()
                     last_preview = -np.inf
-                    for frame in src.frames():
+                    for frame in itertools.chain([first], stream):
                         if t_first is None:
                             t_first = frame.timestamp_s
                         if seconds is not None and frame.timestamp_s - t_first >= seconds - 1e-9:

@@ -237,9 +237,7 @@ def read_manifest(
             # trials of an unreadable session are unknown: one failed entry per session
             for session_name, error in unreadable.items():
                 session = Path(session_name)
-                trials.append(
-                    TrialSpec(sid, session.name, session, subject_config, error=error)
-                )
+                trials.append(TrialSpec(sid, session.name, session, subject_config, error=error))
         unknown_cfg = sorted(set(trial_config) - set(names))
         if unknown_cfg:
             raise FormatError(f"{where}: trial_config for unknown trial {unknown_cfg[0]!r}")

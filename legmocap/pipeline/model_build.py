@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ from legmocap.models.checks import (
 )
 from legmocap.preprocess.scan_merge import PartialScan, merge_scans
 
-__all__ = ["build_model_file", "build_model_from_files", "sha256_file"]
+__all__ = ["build_model_file", "build_model_from_files", "fuse_scan_file", "sha256_file"]
 
 log = logging.getLogger(__name__)
 
@@ -179,4 +179,76 @@ def build_model_file(
     full = config if isinstance(config, Config) else None
     write_model(out_path, model, full if full is not None else _model_config(config))
     log.info("wrote %s", out_path)
+    return out_path
+
+
+def fuse_scan_file(
+    session_path: str | Path,
+    recording: str | None,
+    out_path: str | Path,
+    config: Config | ModelConfig | None = None,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Fuse a scan recording of a session into a PLY with normals (atomically).
+
+    Parameters
+    ----------
+    session_path : the session ``.h5``.
+    recording : the recording's name; None picks the session's only ``kind="scan"`` one.
+    out_path : the ``.ply`` written (points and outward normals, metres, in the camera frame
+        of the recording's first fused frame).
+    config : its ``[model]`` table holds the fusion settings (``scan_*``).
+    progress : called with (frames done, frames in total).
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+    """
+    from legmocap.formats.ply import write_ply
+    from legmocap.formats.session import open_session
+    from legmocap.preprocess.fusion import fuse_depth_frames
+
+    cfg = _model_config(config)
+    out_path = Path(out_path)
+    if not out_path.parent.exists():
+        raise FormatError(f"{out_path.parent}: output folder does not exist")
+    with open_session(session_path) as session:
+        scans = session.scans
+        if recording is None:
+            if len(scans) != 1:
+                names = ", ".join(scans) or "none"
+                raise FormatError(
+                    f"{session_path}: give --trial: the session has {len(scans)} scan "
+                    f"recordings ({names})"
+                )
+            recording = next(iter(scans))
+        if recording not in session.recordings:
+            known = ", ".join(session.recordings) or "none"
+            raise FormatError(f"{session_path}: no recording {recording!r} (it has: {known})")
+        rec = session.recordings[recording]
+        if rec.kind == "background":
+            raise FormatError(f"{session_path}: {recording!r} is the background recording")
+        if rec.n_frames == 0:
+            raise FormatError(f"{session_path}: recording {recording!r} has no frames")
+        total = rec.n_frames
+
+        def frames():
+            for i in range(total):
+                yield rec.depth(i)
+                if progress is not None:
+                    progress(i + 1, total)
+
+        try:
+            fused = fuse_depth_frames(frames(), session.intrinsics, cfg)
+        except ModelBuildError as exc:
+            raise ModelBuildError(f"{session_path}: recording {recording!r}: {exc}") from None
+    log.info(
+        "fused %d frames (%d skipped) into %d points",
+        len(fused.T_world_camera),
+        fused.n_frames_skipped,
+        len(fused.points_m),
+    )
+    write_ply(out_path, fused.points_m, fused.normals)
     return out_path

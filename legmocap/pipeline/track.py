@@ -381,7 +381,7 @@ def track_session(
         available = session.trials
         if not available:
             raise TrackingError(f"{session_path}: the session has no trial to track")
-        names = list(trials) if trials else list(available)
+        names = list(dict.fromkeys(trials)) if trials else list(available)
         unknown = [n for n in names if n not in available]
         if unknown:
             raise TrackingError(

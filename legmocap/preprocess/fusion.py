@@ -25,6 +25,7 @@ complex models from range images. SIGGRAPH, 303-312.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -93,6 +94,36 @@ def _segment_plane(cloud) -> tuple[np.ndarray, list[int]]:
     return np.asarray(plane, float), list(inliers)
 
 
+def _find_floor(coarse, min_share: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The floor among the dominant planes of a first-frame cloud (camera frame).
+
+    The camera is held upright, so the floor's normal is within 45 degrees of the image's
+    up direction (-y); walls are skipped. Returns (plane (4,) or NaN, inlier mask).
+    """
+    pts = np.asarray(coarse.points)
+    remaining = np.arange(len(pts))
+    cloud = coarse
+    for _ in range(4):
+        if len(remaining) < 100:
+            break
+        plane, inliers = _segment_plane(cloud)
+        if len(inliers) < min_share * len(pts):
+            break
+        n = plane[:3] / np.linalg.norm(plane[:3])
+        plane = plane / np.linalg.norm(plane[:3])
+        if abs(n[1]) > np.cos(np.radians(45.0)):
+            if plane[1] > 0:  # normal toward the camera's up (-y)
+                plane = -plane
+            mask = np.zeros(len(pts), bool)
+            mask[remaining[inliers]] = True
+            return plane, mask
+        keep = np.ones(len(remaining), bool)
+        keep[inliers] = False
+        remaining = remaining[keep]
+        cloud = coarse.select_by_index(remaining)
+    return np.full(4, np.nan), np.zeros(len(pts), bool)
+
+
 def _cloud(points_m: np.ndarray, voxel_m: float, normals: np.ndarray | None = None):
     o3d = _o3d()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_m, float)))
@@ -104,12 +135,19 @@ def _cloud(points_m: np.ndarray, voxel_m: float, normals: np.ndarray | None = No
     return cloud
 
 
-def _register(source, target, init: np.ndarray, voxel_m: float) -> tuple[np.ndarray, float]:
+def _register(
+    source, target, init: np.ndarray, voxel_m: float, wide: bool = False
+) -> tuple[np.ndarray, float]:
+    """Point-to-plane ICP, coarse to fine; ``wide`` adds a first stage that captures
+    motions of up to about 20 cm (when there is no motion prediction yet)."""
     o3d = _o3d()
     reg = o3d.pipelines.registration
     T = init
     fitness = 0.0
-    for distance, iterations in ((6 * voxel_m, 20), (1.5 * voxel_m, 15)):
+    stages = [(6 * voxel_m, 20), (1.5 * voxel_m, 15)]
+    if wide:
+        stages = [(0.25, 30), (0.08, 20), *stages]
+    for distance, iterations in stages:
         result = reg.registration_icp(
             source,
             target,
@@ -138,19 +176,22 @@ def _find_stage(points_m: np.ndarray, config: ModelConfig, patch_m: float) -> _S
     above = np.ones(len(coarse.points), bool)
     pts = np.asarray(coarse.points)
     if len(pts) > 100:
-        plane, inliers = _segment_plane(coarse)
-        plane = np.asarray(plane, float)
-        if len(inliers) > 0.1 * len(pts):
-            side = pts @ plane[:3] + plane[3]
-            if np.median(side) < 0:
-                plane = -plane
-            floor = plane
-            above = pts @ plane[:3] + plane[3] > max(config.scan_floor_margin_m, 0.02)
+        floor, _ = _find_floor(coarse)
+        if np.all(np.isfinite(floor)):
+            above = pts @ floor[:3] + floor[3] > max(config.scan_floor_margin_m, 0.02)
     sub = coarse.select_by_index(np.flatnonzero(above))
     labels = np.asarray(sub.cluster_dbscan(0.03, 3))
     body = np.asarray(sub.points)
     if len(labels) and labels.max() >= 0:
-        body = body[labels == np.argmax(np.bincount(labels[labels >= 0]))]
+        # the subject is the sizeable cluster nearest the optical axis (the camera looks at it)
+        counts = np.bincount(labels[labels >= 0])
+        best, best_angle = int(np.argmax(counts)), np.inf
+        for k in np.flatnonzero(counts >= 0.05 * counts.sum()):
+            c = body[labels == k].mean(axis=0)
+            angle = np.arccos(np.clip(c[2] / np.linalg.norm(c), -1.0, 1.0))
+            if angle < best_angle:
+                best, best_angle = int(k), angle
+        body = body[labels == best]
     centre = body.mean(axis=0) if len(body) else pts.mean(axis=0)
     floor_points = np.zeros((0, 3))
     if np.all(np.isfinite(floor)):
@@ -222,6 +263,7 @@ def fuse_depth_frames(
     stage: _Stage | None = None
     model = None
     since_refresh = 0
+    lost = False
     for i, depth in enumerate(depth_frames):
         if progress is not None:
             progress(i)
@@ -233,19 +275,34 @@ def fuse_depth_frames(
             continue
         z = depth_m[valid].astype(float)
         cam = np.column_stack([rays[valid] * z[:, None], z])
-        source = _cloud(cam, reg_voxel)
         if stage is None:
             stage = _find_stage(cam, config, patch_m=1.0)
+            source = _cloud(cam, reg_voxel)
             fit = 1.0
         else:
+            # register only what can be the subject or the floor around it (walls and
+            # furniture are not in the model), as placed by the last pose
+            near = _subject_mask(
+                cam @ T[:3, :3].T + T[:3, 3],
+                stage,
+                dataclasses.replace(
+                    config,
+                    scan_floor_margin_m=-0.05,
+                    scan_subject_radius_m=config.scan_subject_radius_m + 0.4,
+                ),
+            )
+            source = _cloud(cam[near] if np.count_nonzero(near) > 500 else cam, reg_voxel)
             # constant-velocity prediction from the last two registered poses
-            guess = T @ np.linalg.inv(poses[-2]) @ T if len(poses) >= 2 else T
-            T_new, fit = _register(source, model, guess, reg_voxel)
+            predicted = len(poses) >= 2 and not lost
+            guess = T @ np.linalg.inv(poses[-2]) @ T if predicted else T
+            T_new, fit = _register(source, model, guess, reg_voxel, wide=not predicted)
             if fit < min_fitness:
                 log.info("frame %d: ICP fitness %.2f, not integrated", i, fit)
                 skipped += 1
+                lost = True
                 continue
             T = T_new
+            lost = False
         world = cam @ T[:3, :3].T + T[:3, 3]
         mask = np.zeros_like(valid)
         mask[valid] = _subject_mask(world, stage, config)

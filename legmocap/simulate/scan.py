@@ -142,6 +142,8 @@ def simulate_scan(
             "frame": "body (lab): X forward, Y up, Z right, origin on the floor",
             "bones": list(BONES),
         },
+        surface_vertices_m=v,
+        surface_triangles=tri,
     )
     return SimulatedScan(p, n, truth)
 

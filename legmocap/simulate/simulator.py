@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from legmocap.errors import SimulationError
 from legmocap.formats.sim_truth import TrialTruth
 from legmocap.geometry.camera import KINECT_V2_DEPTH, CameraIntrinsics
 from legmocap.geometry.rotations import invert_transform, transform_points
@@ -130,6 +131,9 @@ class TrialSimulator:
     def truth(self, meta: dict | None = None) -> TrialTruth:
         """Ground truth of every nominal frame (None motion: SimulationError)."""
         from legmocap import __version__
+
+        if self.motion is None:
+            raise SimulationError("the empty room (background) has no subject ground truth")
 
         base = {
             "motion": self.motion.name if self.motion else None,
@@ -267,14 +271,16 @@ class TrialSimulator:
         """Positive bias A exp(-d / L) where a surface is within d of another one that faces
         it: body pixels near the floor or the other leg, floor pixels near the feet. d is
         approximated by the distance to the nearest vertex of the other surface (vertex
-        spacing ~1 cm, small against L)."""
+        spacing ~1 cm, small against L), on every 2nd pixel."""
         from scipy.spatial import cKDTree
 
         fx = self.effects
         v = ren.vertices_camera
         u0, u1, v0, v1 = ren.window
-        pts = (res.z_m[v0:v1, u0:u1, None] * res.directions[v0:v1, u0:u1]).reshape(-1, 3)
-        lab = res.label[v0:v1, u0:u1].reshape(-1)
+        # the bias is smooth (L ~ 6 px at 1.5 m): evaluate it on every 2nd pixel
+        zs = res.z_m[v0:v1:2, u0:u1:2]
+        pts = (zs[..., None] * res.directions[v0:v1:2, u0:u1:2]).reshape(-1, 3)
+        lab = res.label[v0:v1:2, u0:u1:2].reshape(-1)
         body_px = (lab >= 0) & (lab <= 4)
         d = np.full(len(lab), np.inf)
         r = self.T_body_camera[:3, :3]
@@ -288,10 +294,11 @@ class TrialSimulator:
             if near_floor.any():
                 dd, _ = tree.query(pts[near_floor], distance_upper_bound=reach)
                 d[near_floor] = np.minimum(d[near_floor], dd)
+        coarse = (fx.multipath_bias_m * np.exp(-d / fx.multipath_length_m)).reshape(zs.shape)
         bias = np.zeros_like(res.z_m)
-        bias[v0:v1, u0:u1] = (fx.multipath_bias_m * np.exp(-d / fx.multipath_length_m)).reshape(
-            v1 - v0, u1 - u0
-        )
+        bias[v0:v1, u0:u1] = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)[
+            : v1 - v0, : u1 - u0
+        ]
         z = np.where(res.z_m > 0, res.z_m + bias, res.z_m)
         return RenderResult(z, res.normals, res.label, res.directions)
 

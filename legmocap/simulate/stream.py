@@ -5,7 +5,8 @@ timestamps from the start of streaming, the chosen motion looped for as long as 
 reads, the simulated glitches (dropped frames, the all-zero frame) included and counted in
 ``dropped_frames``. The renderer is slower than 30 Hz with every effect on, so one loop of
 the motion is pre-rendered when the source is entered (at most ``max_frames`` frames).
-``sim:background`` streams the empty room.
+``sim:background`` streams the empty room, ``sim:scan`` a depth camera circling the standing
+subject (300 deg in ``max_frames`` frames, default 2 s), as a scan recording is made.
 """
 
 from __future__ import annotations
@@ -96,11 +97,41 @@ class SimulatedSource:
             k += 1
 
 
+class _ScanPath:
+    """The frames of a depth camera circling the standing subject (``sim:scan``)."""
+
+    def __init__(self, body: str, n_frames: int, fps: float, effects, seed: int):
+        import dataclasses
+
+        from legmocap.simulate.body import build_body
+        from legmocap.simulate.scan import scan_camera_path
+
+        self.body = build_body(body)
+        self.fps = fps
+        self.poses = scan_camera_path(self.body, n_frames)
+        self.effects = dataclasses.replace(
+            effects, dropped_frames=False, zero_frame=False, arm_occlusion=False
+        )
+        self.seed = seed
+        self.dropped = np.zeros(0, np.int64)
+        self.sensor = TrialSimulator(self.body, None, duration_s=0.1).sensor
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def render(self, i: int) -> np.ndarray:
+        sim = TrialSimulator(
+            self.body, "still", fps=self.fps, duration_s=0.1, effects=self.effects,
+            seed=self.seed * 1000 + i, T_body_camera=self.poses[i],
+        )  # fmt: skip
+        return sim.render(0)
+
+
 def open_simulated_source(argument: str | None, config: Config, **options: Any) -> SimulatedSource:
     """The simulated Kinect v2 (see module docstring).
 
-    argument : a motion of ``legmocap.simulate.motions.MOTIONS`` (default ``flex90``) or
-    ``background`` (the empty room).
+    argument : a motion of ``legmocap.simulate.motions.MOTIONS`` (default ``flex90``),
+    ``background`` (the empty room) or ``scan`` (a camera circling the standing subject).
     options : body ("medium"), level ("realistic"), seed (0), fps (config.capture.fps),
     realtime (True), max_frames (None: one loop), progress (callback(done, total)).
     """
@@ -109,9 +140,10 @@ def open_simulated_source(argument: str | None, config: Config, **options: Any) 
     unknown = sorted(set(options) - known)
     if unknown:
         raise CaptureError(f"simulated source: unknown option {unknown[0]!r}")
-    if motion != "background" and motion not in MOTIONS:
+    if motion not in ("background", "scan") and motion not in MOTIONS:
         raise CaptureError(
-            f"unknown simulated motion {motion!r} (use one of: {', '.join(MOTIONS)}, background)"
+            f"unknown simulated motion {motion!r} "
+            f"(use one of: {', '.join(MOTIONS)}, background, scan)"
         )
     fps = float(options.get("fps") or config.capture.fps)
     try:
@@ -121,6 +153,16 @@ def open_simulated_source(argument: str | None, config: Config, **options: Any) 
             max_depth_m=config.capture.max_depth_m,
             edge_filter=config.capture.edge_aware_filter,
         )
+        if motion == "scan":
+            n = int(options.get("max_frames") or 2 * fps)
+            sim = _ScanPath(
+                options.get("body", "medium"), n, fps, effects, int(options.get("seed", 0))
+            )
+            return SimulatedSource(
+                sim,  # type: ignore[arg-type]
+                realtime=bool(options.get("realtime", True)),
+                progress=options.get("progress"),
+            )
         sim = TrialSimulator(
             options.get("body", "medium"),
             None if motion == "background" else motion,

@@ -52,15 +52,6 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return axis_angle_matrix(axis / s, np.arctan2(s, c))
 
 
-def _model_scan_points(model: ArticulatedModel, step: int = 7) -> tuple[np.ndarray, np.ndarray]:
-    pts, nrm = [], []
-    for seg in model.segments:
-        T = seg.T_scan_segment
-        pts.append(seg.points_m[::step] @ T[:3, :3].T + T[:3, 3])
-        nrm.append(seg.normals[::step] @ T[:3, :3].T)
-    return np.concatenate(pts), np.concatenate(nrm)
-
-
 def _q_from_rigid(model: ArticulatedModel, T_cam_scan: np.ndarray) -> np.ndarray:
     """q of the scan pose moved rigidly by T_cam_scan (joints at the scan pose)."""
     q = model.q_scan.copy()
@@ -250,18 +241,43 @@ def initialise(
                      max_iterations=12)  # fmt: skip
         rigid.append(r)
     rigid.sort(key=lambda r: r.stats.score)
+    prior = scan_pose_prior(model, config)
     full = [
-        solve_lm(model, index, frame, r.q, config, intrinsics, max_iterations=full_iters)
+        solve_lm(
+            model,
+            index,
+            frame,
+            r.q,
+            config,
+            intrinsics,
+            max_iterations=full_iters,
+            pose_prior=prior,
+        )  # fmt: skip
         for r in rigid[:3]
     ]
-    return explore_tilt(model, index, frame, config, intrinsics, best_of(full))
+    return explore_tilt(model, index, frame, config, intrinsics, best_of(full), prior)
 
 
-def explore_tilt(model, index, frame, config, intrinsics, res: SolveResult) -> SolveResult:
+def scan_pose_prior(model: ArticulatedModel, config: TrackConfig):
+    """A weak pull of hip adduction and internal rotation toward the scan pose.
+
+    From one lateral view the pelvis orientation trades almost freely against hip adduction
+    and internal rotation (the pelvis shows few points); the subject starts standing as in
+    the scan, so the first frame takes the scan's relation where the data cannot tell.
+    """
+    w = np.zeros(11)
+    w[7:9] = config.init_pose_prior_weight
+    return (model.q_scan, w) if config.init_pose_prior_weight > 0 else None
+
+
+def explore_tilt(model, index, frame, config, intrinsics, res: SolveResult,
+                 prior=None) -> SolveResult:  # fmt: skip
     """Refine the pelvis-tilt variants of a fit and keep the best (see pelvis_tilt_variants)."""
     iters = max(config.max_iterations, 30)
     cands = [res] + [
-        solve_lm(model, index, frame, q, config, intrinsics, max_iterations=iters)
+        solve_lm(
+            model, index, frame, q, config, intrinsics, max_iterations=iters, pose_prior=prior
+        )  # fmt: skip
         for q in pelvis_tilt_variants(model, res.q)
     ]
     return best_of(cands)

@@ -17,9 +17,15 @@ import numpy as np
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.models.articulated import ArticulatedModel
-from legmocap.tracking.chain import apply_increment, chain_state
+from legmocap.tracking.chain import apply_increment, chain_state, increment_between
 from legmocap.tracking.closest import ModelIndex
-from legmocap.tracking.terms import FrameData, data_to_model, model_to_data, prior_rows
+from legmocap.tracking.terms import (
+    LEVER_M,
+    FrameData,
+    data_to_model,
+    model_to_data,
+    prior_rows,
+)
 
 __all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm"]
 
@@ -88,11 +94,14 @@ def solve_lm(
     free: np.ndarray | None = None,
     max_iterations: int | None = None,
     use_model_to_data: bool = True,
+    pose_prior: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SolveResult:
     """Fit q to one frame starting from q0.
 
     free : (11,) bool coordinates that may move (default all); q_pred : the temporal prior's
-    prediction (None: no prior). Returns the fit and its statistics at the last evaluation.
+    prediction (None: no prior); pose_prior : (q_ref (11,), weights (11,)) a pull of single
+    coordinates toward q_ref (weights relative to the data term, rotations through the
+    priors' lever arm). Returns the fit and its statistics at the last evaluation.
     """
     q = np.array(q0, float)
     free = np.ones(11, bool) if free is None else np.asarray(free, bool)
@@ -121,6 +130,12 @@ def solve_lm(
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])
             g += Ap.T @ (wp * rp)
+        if pose_prior is not None:
+            q_ref, w_ref = pose_prior
+            e = increment_between(q_ref, q)
+            lev2 = np.r_[np.ones(3), np.full(8, LEVER_M**2)]
+            H[np.diag_indices(11)] += scale * w_ref * lev2
+            g += scale * w_ref * lev2 * e
         H = H[np.ix_(free, free)]
         g = g[free]
         if not np.any(H):

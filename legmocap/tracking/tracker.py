@@ -126,6 +126,7 @@ class Tracker:
             gap = time_s - t1
             if 0 < gap <= MAX_PREDICTION_GAP_S and t1 - t0 > 0 and t1 - t0 <= MAX_PREDICTION_GAP_S:
                 v = increment_between(q0, q1) * (gap / (t1 - t0))
+                v[3:6] *= self.config.pelvis_velocity_factor
                 return apply_increment(q1, v), True
         return q1.copy(), time_s - t1 <= MAX_PREDICTION_GAP_S
 
