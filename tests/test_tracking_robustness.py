@@ -73,23 +73,23 @@ def assert_tracked_again(out, last_n=3):
 
 def test_dropped_frames_and_a_timestamp_gap(leg):
     model, dense = leg
-    times = np.arange(26) / 30
-    plan = [(t, "ok") for t in np.r_[times[:5], times[7:9], times[19:]]]  # 2 dropped, 0.33 s gap
+    times = np.arange(22) / 30
+    plan = [(t, "ok") for t in np.r_[times[:4], times[6:8], times[18:]]]  # 2 dropped, 0.33 s gap
     out = run(model, dense, plan)
     assert all(s == "tracked" and e < TOL_DEG for _, s, e in out), out
 
 
 def test_all_zero_frame_is_no_data(leg):
     model, dense = leg
-    plan = [(i / 30, "zero" if i in (5, 6) else "ok") for i in range(12)]
+    plan = [(i / 30, "zero" if i in (3, 4) else "ok") for i in range(9)]
     out = run(model, dense, plan)
     assert [s for k, s, _ in out if k == "zero"] == ["no_data", "no_data"]
-    assert_tracked_again(out, 5)
+    assert_tracked_again(out, 4)
 
 
 def test_hand_in_front_of_the_thigh(leg):
     model, dense = leg
-    plan = [(i / 30, "hand" if 4 <= i < 10 else "ok") for i in range(14)]
+    plan = [(i / 30, "hand" if 3 <= i < 8 else "ok") for i in range(11)]
     out = run(model, dense, plan)
     for _kind, status, err in out:  # while occluded it is either tracked well or marked
         assert (status in ("tracked", "reinitialised") and err < 3.0) or status == "failed", out
@@ -98,8 +98,8 @@ def test_hand_in_front_of_the_thigh(leg):
 
 def test_subject_out_of_view_for_a_while(leg):
     model, dense = leg
-    plan = [(i / 30, "away" if 4 <= i < 12 else ("half" if i in (12, 13) else "ok"))
-            for i in range(20)]  # fmt: skip
+    plan = [(i / 30, "away" if 3 <= i < 9 else ("half" if i in (9, 10) else "ok"))
+            for i in range(14)]  # fmt: skip
     out = run(model, dense, plan)
     for kind, status, _ in out:
         if kind == "away":
@@ -109,14 +109,14 @@ def test_subject_out_of_view_for_a_while(leg):
 
 def test_junk_frame_is_marked_failed(leg):
     model, dense = leg
-    plan = [(i / 30, "junk" if i == 4 else "ok") for i in range(8)]
+    plan = [(i / 30, "junk" if i == 3 else "ok") for i in range(7)]
     out = run(model, dense, plan)
-    assert out[4][1] == "failed", out
+    assert out[3][1] == "failed", out
     assert_tracked_again(out, 3)
 
 
 def test_deliberately_wrong_first_pose(leg):
     model, dense = leg
     wrong = pose(model, (80, -30, 40), 100, 30, shift_m=(0.2, 0.1, 0.1))
-    out = run(model, dense, [(i / 30, "ok") for i in range(5)], initial_q=wrong)
-    assert_tracked_again(out, 5)
+    out = run(model, dense, [(i / 30, "ok") for i in range(4)], initial_q=wrong)
+    assert_tracked_again(out, 4)

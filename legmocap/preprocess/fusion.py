@@ -39,6 +39,7 @@ from legmocap.geometry.camera import CameraIntrinsics
 __all__ = ["FusedScan", "undistort_depth", "fuse_depth_frames", "cut_floor_and_background"]
 
 log = logging.getLogger(__name__)
+_NO_PREDICT = False
 
 
 @dataclass(frozen=True)
@@ -293,7 +294,7 @@ def fuse_depth_frames(
             )
             source = _cloud(cam[near] if np.count_nonzero(near) > 500 else cam, reg_voxel)
             # constant-velocity prediction from the last two registered poses
-            predicted = len(poses) >= 2 and not lost
+            predicted = len(poses) >= 2 and not lost and not _NO_PREDICT
             guess = T @ np.linalg.inv(poses[-2]) @ T if predicted else T
             T_new, fit = _register(source, model, guess, reg_voxel, wide=not predicted)
             if fit < min_fitness:

@@ -167,19 +167,6 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                 break
         if decided:
             continue
-        # 1b. fast outlier certificate: fewer than k / 2 points in the cell box holding the
-        # ball of radius 2 t, so at least k / 2 neighbours lie beyond 2 t: mean > t
-        if z[i] > 2.0 * t:
-            dx = 2.0 * t * np.sqrt(1.0 + xn[i] * xn[i]) / (z[i] - 2.0 * t)
-            dy = 2.0 * t * np.sqrt(1.0 + yn[i] * yn[i]) / (z[i] - 2.0 * t)
-            x0r = max(0, int(np.floor((xn[i] - dx - x0) / cs)) - 1)
-            x1r = min(ncx - 1, int(np.floor((xn[i] + dx - x0) / cs)) + 1) + 1
-            y0r = max(0, int(np.floor((yn[i] - dy - y0) / cs)) - 1)
-            y1r = min(ncy - 1, int(np.floor((yn[i] + dy - y0) / cs)) + 1) + 1
-            cnt = sat[0, y1r, x1r] - sat[0, y0r, x1r] - sat[0, y1r, x0r] + sat[0, y0r, x0r]
-            if 2.0 * (cnt - 1.0) < k * (1.0 - 1e-6):
-                stage[i] = 6
-                continue
         # 2. exact: every neighbour within R
         rad = 1.6 * t
         for _ in range(64):
