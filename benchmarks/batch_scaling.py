@@ -84,6 +84,8 @@ def time_study(manifest: Path, out: Path, workers: int) -> tuple[float, float, f
         outcomes = run_study(read_manifest(manifest), out, client=client)
         wall = time.perf_counter() - t1
         cpu1 = client.run(time.process_time)
+        if set(cpu1) != set(cpu0):
+            print(f"note: a worker restarted during the {workers}-worker run", file=sys.stderr)
         cpu = sum(cpu1[w] - cpu0[w] for w in cpu1 if w in cpu0)
         return startup, wall, cpu, outcomes
     finally:

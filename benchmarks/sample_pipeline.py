@@ -57,9 +57,11 @@ class SampleRun:
     """What one end-to-end run produced: stage times (s), the score JSON, the files."""
 
     workdir: Path
+    shared: Path = DEFAULT_SHARED
     stage_s: dict[str, float] = field(default_factory=dict)
     score: dict = field(default_factory=dict)
     stdout: dict[str, str] = field(default_factory=dict)
+    sanity: list[str] = field(default_factory=list)
 
     @property
     def session(self) -> Path:
@@ -117,7 +119,7 @@ def run_sample(
     p = sample_paths(shared)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    run = SampleRun(workdir)
+    run = SampleRun(workdir, Path(shared))
     lm = [sys.executable, "-m", "legmocap", "-q"]
     stages = [
         ("import", lm + ["import", str(p["trial"]), "--background", str(p["background"])]
@@ -137,6 +139,7 @@ def run_sample(
     score_cmd = [sys.executable, str(p["score"]), str(p["truth"]), str(trc), "--angles", str(csv)]
     out = _run(score_cmd, workdir, "score", run)
     run.score = json.loads(out.strip().splitlines()[-1])
+    run.sanity = sanity_lines(run)
     return run
 
 
@@ -160,6 +163,31 @@ def evaluate(score: dict) -> list[tuple[str, float | None, str, bool]]:
     rows.append(("tracked fraction", tr, f">= {TARGETS['tracked']}",
                  tr is not None and tr >= TARGETS["tracked"]))  # fmt: skip
     return rows
+
+
+def sanity_lines(run: SampleRun) -> list[str]:
+    """Checks score.py cannot make (its Kabsch fit hides a turned-over frame): the tracker's
+    own status counts, the marker error in the camera frame without any alignment (the
+    truth is in the camera frame), and whether the leg stands upright in the lab frame."""
+    import numpy as np
+
+    from legmocap.formats.result_file import read_result
+
+    truth = np.load(sample_paths(run.shared)["truth"])
+    trial = read_result(run.result).trials[TRIAL]
+    names = [str(n) for n in truth["names"]] + [str(n) for n in truth["jc_names"]]
+    ref = np.concatenate([truth["landmarks"], truth["joint_centres"]], axis=1)
+    est = trial.markers_camera_m[:, [trial.marker_names.index(n) for n in names]]
+    err_mm = 1000 * np.sqrt(np.nanmean(np.sum((est - ref) ** 2, axis=-1)))
+    lab = trial.markers_lab_m[trial.tracked]
+    m = list(trial.marker_names)
+    upright = bool(np.all(lab[:, m.index("RAJC"), 1] < lab[:, m.index("RASI"), 1]))
+    counts = ", ".join(f"{k} {v}" for k, v in trial.status_counts().items())
+    return [
+        f"tracker status: {counts}",
+        f"camera-frame marker RMSE (no alignment) {err_mm:.1f} mm; leg upright in the lab "
+        f"frame in every tracked frame: {'yes' if upright else 'NO'}",
+    ]
 
 
 def format_report(run: SampleRun) -> str:
@@ -194,6 +222,7 @@ def format_report(run: SampleRun) -> str:
         f"tracked {100 * sc.get('tracked', 0.0):.1f} % of {sc.get('frames')} frames "
         f"({'ok' if tr_ok else 'MISSED'}, >= 99 %; within {sc.get('tracked_threshold_mm')} mm)"
     )
+    lines.extend(run.sanity)
     missed = [q for q, _, _, ok in evaluate(sc) if not ok]
     lines.append("all targets met" if not missed else "targets missed: " + "; ".join(missed))
     return "\n".join(lines)

@@ -105,9 +105,9 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float = 30.0,
         if i in dropped:
             continue
         depth = sim.render(i)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         clouds.append((i, proc.process(depth, float(sim.times_s[i]))))
-        t_proc += time.perf_counter() - t0
+        t_proc += time.process_time() - t0
     tag = f"{motion}/{size}/{level}" + "".join(f"+{k}" for k in (overrides or {}))
     return SimulatedCase(tag, model, clouds, set(int(z) for z in sim.zero), len(sim), dropped,
                          sim.truth(), sim.intrinsics, proc.floor_plane,
@@ -147,10 +147,10 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     t_total = 0.0
     truth_lm = truth.landmark_dict
     for i, cloud in case.clouds:
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time of this process: the machine may be shared
         fit = tracker.step(cloud)
         if i > 0:  # the first frame's global search is not a per-frame cost
-            t_total += time.perf_counter() - t0
+            t_total += time.process_time() - t0
         statuses[fit.status] = statuses.get(fit.status, 0) + 1
         if i in case.zero:
             continue  # an all-zero frame must be no_data, it is not scored
@@ -240,7 +240,7 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     s = angle_stats(r, filtered)
     if not filtered:
         print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
-              f"{100 * r.tracked_fraction:.1f} %, tracking {r.ms_per_frame:.1f} ms/frame, "
+              f"{100 * r.tracked_fraction:.1f} %, tracking {r.ms_per_frame:.1f} CPU ms/frame, "
               f"{r.statuses}")  # fmt: skip
     kind = "filtered (2 Hz Butterworth, as exported)" if filtered else "raw per-frame"
     print(f"  {kind}\n  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")

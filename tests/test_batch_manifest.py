@@ -187,3 +187,19 @@ def test_batch_init_finds_nested_subjects(tmp_path):
                                              "B_S01/kick"]  # fmt: skip
     with pytest.raises(FormatError, match="exists already"):
         write_manifest(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "table, words",
+    [('cycle = "whole"\nalign = "xcorr"\noffset_s = 1', None), ("cycles = 1", "cycles"),
+     ('align = "best"', "align"), ('cycle = "knee"', "cycle"), ('offset_s = "1"', "offset_s")],
+)  # fmt: skip
+def test_compare_options(tmp_path, table, words):
+    base = _layout(tmp_path)
+    (base / "study.toml").write_text(MANIFEST + "[compare]\n" + table + "\n")
+    if words is None:
+        flex, kick = read_manifest(base / "study.toml", check_trials=False).trials
+        assert dict(flex.compare_options) == {"cycle": "whole", "align": "xcorr", "offset_s": 1.0}
+    else:
+        with pytest.raises(ConfigError, match=words):
+            read_manifest(base / "study.toml", check_trials=False)

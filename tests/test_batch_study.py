@@ -38,7 +38,11 @@ model = { max_landmark_distance_m = 0.035, voxel_size_m = 0.003 }
 preprocess = { outlier_neighbours = 30 }
 track = { max_rmse_m = 0.03, init_hypotheses = 2, max_data_points = 400, max_iterations = 10, \
 model_samples = 100 }
+[compare]
+cycle = "whole"
 """
+#: S01 lists its trial and has a reference (the simulation's ground truth) to compare with
+S01_EXTRA = f'trials = ["{TRIAL}"]\n[subjects.references]\n{TRIAL} = "S01/truth.npz"\n'
 #: files whose content legitimately differs between two runs (times, paths)
 RUN_RECORDS = {"provenance.json", "model.provenance.json", "summary.csv"}
 #: outputs known not to be reproducible yet, and why (reported, the test xfails on them)
@@ -102,9 +106,7 @@ def _entries(extra: dict[str, str] | None = None) -> list[str]:
     """The manifest entries of S01..S03 (trials listed for S01 only), plus extra lines."""
     extra = extra or {}
     return [
-        _subject_entry(
-            sid, m, (f'trials = ["{TRIAL}"]\n' if sid == "S01" else "") + extra.get(sid, "")
-        )
+        _subject_entry(sid, m, (S01_EXTRA if sid == "S01" else "") + extra.get(sid, ""))
         for sid, m in zip(SUBJECTS, MASSES, strict=True)
     ]
 
@@ -115,6 +117,7 @@ def study(simulated, tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("study")
     for sid in SUBJECTS:
         _copy_subject(simulated, folder, sid)
+    shutil.copy2(simulated / "truth" / f"{TRIAL}.npz", folder / "S01" / "truth.npz")
     return _write_manifest(folder, "study.toml", _entries())
 
 
@@ -193,6 +196,7 @@ def assert_same_outputs(a: Path, b: Path) -> list[str]:
     assert files == _output_files(b)
     assert any(f.endswith("result.h5") for f in files)
     assert any(f.endswith(".trc") for f in files)
+    assert f"S01/{TRIAL}/compare/compare.json" in files
     for rel in files:
         if rel.endswith(".h5"):
             x, y = _h5_arrays(a / rel), _h5_arrays(b / rel)

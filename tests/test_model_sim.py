@@ -66,3 +66,21 @@ def test_point_counts_are_sensible(simulated):
     counts = {s.name: len(s.points_m) for s in model.segments}
     assert all(1000 < c < 50_000 for c in counts.values()), counts
     assert counts["thigh"] > counts["shank"] > counts["foot"], counts
+
+
+def test_a_mesh_scan_is_sampled_on_its_triangles(tmp_path):
+    from legmocap.formats.landmarks import write_pp
+    from legmocap.formats.model_file import read_model
+    from legmocap.formats.ply import write_ply
+    from legmocap.pipeline.model_build import build_model_file
+    from legmocap.simulate.body import build_body
+
+    body = build_body("medium")  # a closed triangle mesh, vertices 1-2 cm apart
+    write_ply(tmp_path / "mesh.ply", body.vertices_m, triangles=body.triangles)
+    write_pp(tmp_path / "mesh.pp", body.landmarks_m)
+    model = read_model(build_model_file(tmp_path / "mesh.ply", tmp_path / "mesh.pp",
+                                        tmp_path / "m.h5"))  # fmt: skip
+    counts = [len(s.points_m) for s in model.segments]
+    assert min(counts) > 3000, counts
+    for name, truth in body.joint_centres_m.items():
+        np.testing.assert_allclose(_joint_centres(model)[name], truth, atol=1e-6)

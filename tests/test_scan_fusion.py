@@ -202,3 +202,33 @@ def test_scan_command_on_a_file_that_is_not_a_session(tmp_path):
     result = CliRunner().invoke(cli, ["scan", str(bad), "-o", str(tmp_path / "s.ply")])
     assert result.exit_code == 1 and result.output.startswith("legmocap: error:")
     assert not (tmp_path / "s.ply").exists()
+
+
+def test_fusing_a_simulated_scan_recording_matches_the_true_surface():
+    """The simulator's scan recording (legmocap.simulate: a depth camera moved around the
+    standing subject, Kinect noise) fused: median distance to the true surface < 3 mm."""
+    scan_module = pytest.importorskip("legmocap.simulate.scan")
+    from scipy.spatial import cKDTree
+
+    from legmocap.simulate.body import build_body
+    from legmocap.simulate.effects import effects_preset
+    from legmocap.simulate.simulator import TrialSimulator, simulated_sensor
+
+    body = build_body("medium")
+    effects = dataclasses.replace(effects_preset("clean"), dropped_frames=False)
+    poses = scan_module.scan_camera_path(body, n_frames=12, sweep_deg=55.0)
+    frames = [
+        TrialSimulator(body, "still", fps=30.0, duration_s=1.0, effects=effects, seed=500 + i,
+                       T_body_camera=T).render(0)
+        for i, T in enumerate(poses)
+    ]  # fmt: skip
+    fused = fuse_depth_frames(frames, simulated_sensor().intrinsics, ModelConfig())
+    assert fused.n_frames_skipped == 0
+    truth = scan_module.simulate_scan(body, effects_preset("ideal"), seed=0)
+    in_body = fused.points_m @ poses[0][:3, :3].T + poses[0][:3, 3]
+    d, _ = cKDTree(truth.points_m).query(in_body)
+    assert np.median(d) < 0.003, np.median(d)
+    assert np.mean(d < 0.02) > 0.97  # floor, walls and background are cut
+    T_true = np.linalg.inv(poses[0]) @ poses
+    err = np.linalg.norm(fused.T_world_camera[:, :3, 3] - T_true[:, :3, 3], axis=1)
+    assert err.max() < 0.02, err

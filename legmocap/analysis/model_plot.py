@@ -1,8 +1,9 @@
 """A picture of an articulated model: the segmented scan from the front and the side.
 
-Views are in the model's pelvis frame at the scan pose (X anterior, Y superior, Z right):
-the front view looks at the subject's front (their right on the picture's left), the side
-view looks at their right side (anterior to the right). Points are coloured by segment and
+Views are in a standing frame at the scan pose (origin mid-ASIS, Y up along the leg's line
+RAJC -> RHJC, Z the pelvis's right axis made horizontal, X forward): the front view looks at
+the subject's front (their right on the picture's left), the side view looks at their right
+side (anterior to the right). Points are coloured by segment and
 drawn far to near; joint centres (black), landmarks, hinge axes (dashed) and each segment's
 frame (X red, Y green, Z blue) are overlaid. Headless (matplotlib's Agg canvas, no pyplot).
 """
@@ -36,13 +37,32 @@ def _views() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     return {"front": (-z, y, x), "side (right)": (x, y, z)}
 
 
+def _view_frame(model: ArticulatedModel) -> np.ndarray:
+    """``T_scan_view``: origin mid-ASIS, Y up along the leg (RAJC -> RHJC, vertical in a
+    standing scan), Z the pelvis's right axis made perpendicular to it, X = Y x Z forward."""
+    T_pelvis = model.segments[0].T_scan_segment
+    try:
+        T_t, T_f = model.segment("thigh").T_scan_segment, model.segment("foot").T_scan_segment
+        hjc = T_t[:3, :3] @ model.hip_in_thigh_m + T_t[:3, 3]
+        ajc = T_f[:3, :3] @ model.ankle_in_foot_m + T_f[:3, 3]
+    except KeyError:
+        return T_pelvis
+    y = (hjc - ajc) / np.linalg.norm(hjc - ajc)
+    z = T_pelvis[:3, 2] - (T_pelvis[:3, 2] @ y) * y
+    z /= np.linalg.norm(z)
+    out = np.eye(4)
+    out[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    out[:3, 3] = T_pelvis[:3, 3]
+    return out
+
+
 def model_figure(model: ArticulatedModel, max_points_per_segment: int = 6000, seed: int = 0):
     """A matplotlib Figure (front and side views) of the model; see module docstring."""
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
     rng = np.random.default_rng(seed)
-    T_pelvis_scan = invert_transform(model.segments[0].T_scan_segment)
+    T_pelvis_scan = invert_transform(_view_frame(model))
     clouds, labels, markers, frames = [], [], {}, []
     for k, seg in enumerate(model.segments):
         T = T_pelvis_scan @ seg.T_scan_segment

@@ -100,7 +100,7 @@ def run(
         click.echo(f"study {study.name}: {len(study.subjects)} subjects, {n} trials")
     if dry_run:
         plan = plan_study(study, out_dir)
-        width = max(len(k) for k, _ in plan)
+        width = max((len(k) for k, _ in plan), default=0)
         for key, state in plan:
             click.echo(f"{key.ljust(width)}  {state}")
         todo = sum(state == "to do" for _, state in plan)
@@ -113,6 +113,8 @@ def run(
             workers=workers, scheduler=scheduler, cluster=cluster, resources=study.cluster
         )
     )
+    if client is not None and not quiet:
+        click.echo(f"Dask dashboard: {client.dashboard_link}")
     try:
         with click.progressbar(length=n, label="trials", show_pos=True, hidden=quiet) as bar:
             outcomes = run_study(study, out_dir, client=client, progress=lambda _o: bar.update(1))

@@ -202,6 +202,7 @@ def _trial_provenance(
         "model": file_sha256(model_path),
         "reference": file_sha256(trial.reference) if trial.reference else None,
         "config": config_hash(trial.config, TRIAL_STAGES),
+        "compare": dict(trial.compare_options) if trial.reference else None,
         "body_mass_kg": body_mass_kg,
     }
 
@@ -276,7 +277,10 @@ def process_trial(
             from legmocap.pipeline.compare import compare_result
 
             with _replaced_folder(folder / "compare") as stage:
-                compare_result(result_path, trial.reference, stage, trial=trial.name)
+                compare_result(
+                    result_path, trial.reference, stage, trial=trial.name,
+                    **dict(trial.compare_options),
+                )  # fmt: skip
         elif (folder / "compare").exists():
             shutil.rmtree(folder / "compare")  # from an earlier run that had a reference
         frames, tracked, rmse = _summarise_result(result_path, trial.name)
@@ -516,7 +520,8 @@ def make_client(
         jc.scale(jobs=jobs)
         return Client(jc)
     n = workers or max(1, len(os.sched_getaffinity(0)))
-    lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    # the dashboard on a free port: 8787 may be taken (a warning, an error under pytest)
+    lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
     return Client(lc)
 
 

@@ -28,6 +28,10 @@
 
     [subjects.references]         # optional reference kinematics per trial, for compare
     flex90 = "S01/flex90_reference.mot"
+
+    [compare]                     # options of the comparison (study level; a subject may
+    cycle = "knee10"              # have its own compare = {...}): cycle, align, offset_s,
+    align = "timestamps"          # rate_hz, as in ``legmocap compare``
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from legmocap.config import Config, config_from_dict, config_to_dict
-from legmocap.errors import ConfigError, FormatError
+from legmocap.errors import ConfigError, FormatError, LegmocapError
 
 __all__ = ["TrialSpec", "SubjectSpec", "Study", "read_manifest", "merge_tables"]
 
@@ -53,6 +57,7 @@ class TrialSpec:
     config: Config
     reference: Path | None = None
     error: str = ""  # set when the trial cannot run at all (e.g. its session is unreadable)
+    compare_options: tuple[tuple[str, Any], ...] = ()  # (name, value) pairs for compare
 
     @property
     def key(self) -> str:
@@ -115,6 +120,38 @@ def _paths(entry: dict, key: str, base: Path, where: str, required: bool) -> tup
     return out
 
 
+#: options of ``[compare]`` -> their types (those of legmocap.pipeline.compare.compare_result)
+COMPARE_OPTIONS: dict[str, type | tuple[type, ...]] = {
+    "cycle": str,
+    "align": str,
+    "offset_s": (int, float),
+    "rate_hz": (int, float),
+}
+
+
+def _compare_options(table: Any, where: str) -> tuple[tuple[str, Any], ...]:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: compare must be a table")
+    for key, value in table.items():
+        if key not in COMPARE_OPTIONS:
+            raise ConfigError(
+                f"{where}: [compare] unknown key {key!r} (known: {', '.join(COMPARE_OPTIONS)})"
+            )
+        if isinstance(value, bool) or not isinstance(value, COMPARE_OPTIONS[key]):
+            raise ConfigError(f"{where}: [compare] {key} has the wrong type: {value!r}")
+    if "align" in table and table["align"] not in ("timestamps", "xcorr"):
+        raise ConfigError(f"{where}: [compare] align must be timestamps or xcorr")
+    if "cycle" in table:
+        from legmocap.analysis.compare import parse_cycle
+
+        try:
+            parse_cycle(table["cycle"])
+        except LegmocapError as exc:
+            raise ConfigError(f"{where}: [compare] {exc}") from None
+    return tuple(sorted((k, float(v) if k != "cycle" and k != "align" else v)
+                        for k, v in table.items()))  # fmt: skip
+
+
 def _session_trials(session: Path) -> list[str]:
     from legmocap.formats.session import open_session
 
@@ -142,7 +179,7 @@ def read_manifest(
     except tomllib.TOMLDecodeError as exc:
         raise FormatError(f"{path}: not valid TOML ({exc})") from None
     base = path.parent
-    known = {"study", "config", "cluster", "subjects"}
+    known = {"study", "config", "cluster", "compare", "subjects"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise FormatError(f"{path}: unknown table [{unknown[0]}] (known: {', '.join(known)})")
@@ -176,6 +213,7 @@ def read_manifest(
             "config",
             "trial_config",
             "references",
+            "compare",
         }
         bad = sorted(set(entry) - allowed)
         if bad:
@@ -193,6 +231,9 @@ def read_manifest(
             raise ConfigError(f"{where}: {exc}") from None
         trial_config = entry.get("trial_config", {})
         references = entry.get("references", {})
+        compare_options = _compare_options(
+            {**data.get("compare", {}), **entry.get("compare", {})}, where
+        )
         wanted = entry.get("trials")
         by_session: dict[str, Path] = {}
         unreadable: dict[str, str] = {}  # session -> error, when its trials cannot be listed
@@ -232,7 +273,7 @@ def read_manifest(
             ref_path = (base / ref).resolve() if ref else None
             if ref_path is not None and not ref_path.exists():
                 raise FormatError(f"{where}: reference of trial {name} not found: {ref_path}")
-            trials.append(TrialSpec(sid, name, session, cfg, ref_path))
+            trials.append(TrialSpec(sid, name, session, cfg, ref_path, "", compare_options))
         if wanted is None:
             # trials of an unreadable session are unknown: one failed entry per session
             for session_name, error in unreadable.items():

@@ -46,18 +46,29 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def _scan_normals(scan: Scan) -> np.ndarray | None:
-    """The scan's normals; a mesh without normals gets area-weighted vertex normals."""
-    if scan.normals is not None or not scan.is_mesh:
-        return scan.normals
+def _scan_points(scan: Scan, voxel_size_m: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points and normals of a scan. A mesh whose vertices are sparser than the model's
+    voxel grid is sampled uniformly on its triangles (about one point per voxel face, with
+    the triangles' normals); a mesh without normals gets area-weighted vertex normals."""
+    if not scan.is_mesh:
+        return scan.points_m, scan.normals
     import open3d as o3d
 
     mesh = o3d.geometry.TriangleMesh(
         o3d.utility.Vector3dVector(scan.points_m), o3d.utility.Vector3iVector(scan.triangles)
     )
+    area = mesh.get_surface_area()
+    wanted = int(min(area / voxel_size_m**2, 3_000_000))
+    if wanted > 2 * len(scan.points_m):
+        o3d.utility.random.seed(0)
+        mesh.compute_triangle_normals()
+        cloud = mesh.sample_points_uniformly(number_of_points=wanted, use_triangle_normal=True)
+        return np.asarray(cloud.points).copy(), np.asarray(cloud.normals).copy()
+    if scan.normals is not None:
+        return scan.points_m, scan.normals
     mesh.compute_vertex_normals()
     normals = np.asarray(mesh.vertex_normals).copy()
-    return normals if np.all(np.isfinite(normals)) else None
+    return scan.points_m, normals if np.all(np.isfinite(normals)) else None
 
 
 def _model_config(config: Config | ModelConfig | None) -> ModelConfig:
@@ -92,12 +103,13 @@ def build_model_from_files(
         if len(scan.points_m) == 0:
             raise FormatError(f"{scan_path}: the scan has no points")
         lm = read_landmarks(lm_path, required=() if several else LANDMARKS)
+        points, normals = _scan_points(scan, cfg.voxel_size_m)
         if several:
             try:
-                check_landmarks_on_surface(lm, scan.points_m, cfg)
+                check_landmarks_on_surface(lm, points, cfg)
             except ModelBuildError as exc:
                 raise ModelBuildError(f"{lm_path}: {exc} of {scan_path.name}") from None
-        partial.append(PartialScan(scan.points_m, _scan_normals(scan), lm, name=str(scan_path)))
+        partial.append(PartialScan(points, normals, lm, name=str(scan_path)))
 
     if several:
         merged = merge_scans(partial, cfg)

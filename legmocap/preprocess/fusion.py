@@ -3,17 +3,21 @@
 The KinectFusion stage of the method (Newcombe et al. 2011), on Open3D:
 
 1. each depth image is undistorted onto the ideal pinhole of its intrinsics and cut at
-   ``ModelConfig.scan_max_depth_m`` (background far away);
-2. the frame is registered to the model fused so far (frame-to-model): point-to-plane ICP
-   of the frame's points against the surface extracted from the TSDF volume (refreshed every
-   few frames, with the frames registered since added in between), coarse then fine, from
-   the previous pose;
-3. the frame is integrated into a TSDF volume (Curless & Levoy 1996; Open3D
-   ``ScalableTSDFVolume``, voxel ``scan_voxel_size_m``, truncation ``scan_truncation_m``);
-4. the surface is extracted with normals; the floor (the dominant plane that the subject
-   stands on, found by RANSAC) is cut ``scan_floor_margin_m`` above it, and so is everything
-   that is not the subject: points outside the largest connected cluster or farther than
-   ``scan_subject_radius_m`` from the subject's vertical axis.
+   ``ModelConfig.scan_max_depth_m``;
+2. the first frame fixes the world frame, the floor (the dominant plane whose normal is
+   within 45 degrees of the image's up direction: the camera is held upright; walls are
+   skipped) and the subject (the sizeable cluster above the floor nearest the optical axis)
+   with its vertical axis;
+3. every later frame is registered to the model fused so far (frame-to-model): point-to-plane
+   ICP with a Tukey kernel, coarse to fine, of the frame's points near the subject against
+   the surface extracted from the TSDF volume plus a floor patch around the subject, from a
+   constant-velocity prediction of its pose (a wide first stage when there is none);
+4. the frame's points of the subject (above the floor by ``scan_floor_margin_m``, within
+   ``scan_subject_radius_m`` of its axis) are integrated into a TSDF volume (Curless & Levoy
+   1996; Open3D ``VoxelBlockGrid``, voxel ``scan_voxel_size_m``, truncation
+   ``scan_truncation_m``);
+5. the surface is extracted with outward normals (the TSDF gradient), and what is not the
+   subject's connected surface is cut.
 
 The fused surface is in the camera frame of the first frame (the world frame of
 ``FusedScan.T_world_camera``). No I/O: ``legmocap.pipeline`` reads sessions and writes PLY.
@@ -39,7 +43,6 @@ from legmocap.geometry.camera import CameraIntrinsics
 __all__ = ["FusedScan", "undistort_depth", "fuse_depth_frames", "cut_floor_and_background"]
 
 log = logging.getLogger(__name__)
-_NO_PREDICT = False
 
 
 @dataclass(frozen=True)
@@ -225,7 +228,7 @@ def fuse_depth_frames(
     intrinsics: CameraIntrinsics,
     config: ModelConfig,
     *,
-    refresh_every: int = 5,
+    refresh_every: int = 1,
     min_fitness: float = 0.15,
     progress: Callable[[int], None] | None = None,
 ) -> FusedScan:
@@ -294,7 +297,7 @@ def fuse_depth_frames(
             )
             source = _cloud(cam[near] if np.count_nonzero(near) > 500 else cam, reg_voxel)
             # constant-velocity prediction from the last two registered poses
-            predicted = len(poses) >= 2 and not lost and not _NO_PREDICT
+            predicted = len(poses) >= 2 and not lost
             guess = T @ np.linalg.inv(poses[-2]) @ T if predicted else T
             T_new, fit = _register(source, model, guess, reg_voxel, wide=not predicted)
             if fit < min_fitness:

@@ -12,8 +12,9 @@ about 0.8 m. :func:`outlier_thresholds` therefore lets the threshold grow with d
 ``mean_distance_px`` pitches (default 8); with ``mean_distance_px = 0`` it is the thesis's
 rule exactly.
 
-:func:`statistical_inlier_mask` gives exactly the result of the definition, several times
-faster than a k-nearest-neighbour query (22 ms instead of 400 ms for 18 000 points), by
+:func:`statistical_inlier_mask` gives exactly the result of the definition, about 20 times
+faster than a k-d tree query (CPU time 15 ms instead of 330 ms for the 18 000 points of a
+frame of ``../shared/data/sample``), by
 deciding most points with bounds:
 
 1. points are binned in a grid over their normalised image coordinates ``(x/z, y/z)``

@@ -22,7 +22,7 @@ from legmocap.geometry.rotations import (
     rotvec_to_matrix,
     unit,
 )
-from legmocap.models.articulated import ArticulatedModel
+from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.chain import apply_increment
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.lm import SolveResult, solve_lm
@@ -52,9 +52,10 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return axis_angle_matrix(axis / s, np.arctan2(s, c))
 
 
-def _q_from_rigid(model: ArticulatedModel, T_cam_scan: np.ndarray) -> np.ndarray:
-    """q of the scan pose moved rigidly by T_cam_scan (joints at the scan pose)."""
-    q = model.q_scan.copy()
+def _q_from_rigid(model: ArticulatedModel, T_cam_scan: np.ndarray,
+                  q_scan_frame: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """q of a scan-frame posture (default the scan pose) moved rigidly by T_cam_scan."""
+    q = (model.q_scan if q_scan_frame is None else q_scan_frame).copy()
     T_scan_pelvis = make_transform(rotvec_to_matrix(q[3:6]), q[0:3])
     T = T_cam_scan @ T_scan_pelvis
     q[0:3] = T[:3, 3]
@@ -74,7 +75,8 @@ def global_hypotheses(
 ) -> list[np.ndarray]:
     """Rigid placements of the scan-pose model on the cloud, best first.
 
-    Rotations: the model's long axis (foot to pelvis at the scan pose) on the camera's up
+    Postures: the scan pose and three stepping postures (``_posture_variants``). Rotations:
+    the model's long axis (mid shank-foot to pelvis) on the camera's up
     direction when it is known (``up``, the floor normal), otherwise on the cloud's principal
     axis both ways and tilted by +-12 deg about two axes (the cloud may lean, and may hold
     the whole body); each turned to ``n_angles`` angles about that axis. Translations: a
@@ -85,16 +87,6 @@ def global_hypotheses(
     falls on background (free space), without any ICP; the best ``per_rotation`` of each
     rotation compete and the best ``n_keep`` are returned.
     """
-    pts, nrm = [], []
-    for k, seg in enumerate(model.segments):
-        sel = index.sample_idx[k]
-        T = seg.T_scan_segment
-        pts.append(seg.points_m[sel] @ T[:3, :3].T + T[:3, 3])
-        nrm.append(seg.normals[sel] @ T[:3, :3].T)
-    mp, mn = np.concatenate(pts), np.concatenate(nrm)
-    cm = mp.mean(0)
-    foot = model.segments[3].T_scan_segment[:3, 3]
-    axis_m = unit(model.segments[0].T_scan_segment[:3, 3] - foot)
     points = frame.points
     cd = points.mean(0)
     view = unit(cd)
@@ -114,7 +106,40 @@ def global_hypotheses(
     offsets = np.array([a * axis_d + b * across for a in np.arange(-0.6, 0.61, 0.05)
                         for b in np.arange(-0.2, 0.21, 0.05)])  # fmt: skip
     depth, fg = frame.depth_m, frame.foreground
-    scored: list[tuple[float, np.ndarray]] = []
+    scored: list[tuple[float, np.ndarray, np.ndarray]] = []
+    for variant in _posture_variants(model):
+        poses = forward_kinematics(model, variant)  # in the scan frame
+        pts, nrm = [], []
+        for k, seg in enumerate(model.segments):
+            sel = index.sample_idx[k]
+            pts.append(seg.points_m[sel] @ poses[k, :3, :3].T + poses[k, :3, 3])
+            nrm.append(seg.normals[sel] @ poses[k, :3, :3].T)
+        mp, mn = np.concatenate(pts), np.concatenate(nrm)
+        cm = mp.mean(0)
+        axis_m = unit(poses[0, :3, 3] - 0.5 * (poses[2, :3, 3] + poses[3, :3, 3]))
+        scored += _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view,
+                                   depth, fg, intrinsics, per_rotation, variant)  # fmt: skip
+    scored.sort(key=lambda st: -st[0])
+    out = [_q_from_rigid(model, T, v) for _, T, v in scored[:n_keep]]
+    # the scan frame may be the camera frame (e.g. a scan made with the same sensor)
+    out.append(model.q_scan.copy())
+    return out
+
+
+def _posture_variants(model: ArticulatedModel) -> list[np.ndarray]:
+    """The scan pose and three stepping postures (leg forward, far forward, back)."""
+    out = []
+    for hip_deg, knee_deg in ((0.0, 0.0), (20.0, 10.0), (40.0, 5.0), (-15.0, 25.0)):
+        q = model.q_scan.copy()
+        q[6] += np.radians(hip_deg)
+        q[9] += np.radians(knee_deg)
+        out.append(q)
+    return out
+
+
+def _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view, depth, fg,
+                     intrinsics, per_rotation, variant):  # fmt: skip
+    scored = []
     for axis_up in axes:
         R_align = _rotation_between(axis_m, axis_up)
         for k in range(n_angles):
@@ -125,7 +150,7 @@ def global_hypotheses(
                 continue
             xs = x0[front][None] + offsets[:, None, :]  # (O, P, 3)
             if depth is None or fg is None:
-                scored += [(0.0, make_transform(R, cd - R @ cm + o)) for o in offsets]
+                scored += [(0.0, make_transform(R, cd - R @ cm + o), variant) for o in offsets[:1]]
                 continue
             for _ in range(2):  # put the visible side on the observed depth
                 score, shift = _placement_score(xs, depth, fg, intrinsics)
@@ -133,12 +158,8 @@ def global_hypotheses(
             score, _ = _placement_score(xs, depth, fg, intrinsics)
             t_all = xs.mean(1) - x0[front].mean(0) + cd - R @ cm
             for j in np.argsort(-score)[:per_rotation]:  # keep the hypotheses diverse
-                scored.append((float(score[j]), make_transform(R, t_all[j])))
-    scored.sort(key=lambda st: -st[0])
-    out = [_q_from_rigid(model, T) for _, T in scored[:n_keep]]
-    # the scan frame may be the camera frame (e.g. a scan made with the same sensor)
-    out.append(model.q_scan.copy())
-    return out
+                scored.append((float(score[j]), make_transform(R, t_all[j]), variant))
+    return scored
 
 
 def _placement_score(xs: np.ndarray, depth: np.ndarray, fg: np.ndarray,
@@ -225,14 +246,8 @@ def initialise(
             and res.stats.rmse_m <= config.max_rmse_m
         ):
             return res
-    sub = FrameData(
-        frame.points[:: max(1, len(frame.points) // 400)],
-        frame.n_points_total,
-        frame.depth_m,
-        frame.foreground,
-        frame.nearest_fg,
-        frame.crop_origin,
-    )
+    sub = _thinned(frame, 400)
+    mid = _thinned(frame, 1000)
     rigid = []
     hyps = global_hypotheses(model, index, frame, intrinsics, max(config.init_hypotheses, 1),
                              up=up)  # fmt: skip
@@ -244,18 +259,25 @@ def initialise(
     prior = scan_pose_prior(model, config)
     full = [
         solve_lm(
-            model,
-            index,
-            frame,
-            r.q,
-            config,
-            intrinsics,
-            max_iterations=full_iters,
-            pose_prior=prior,
+            model, index, mid, r.q, config, intrinsics, max_iterations=full_iters, pose_prior=prior
         )  # fmt: skip
         for r in rigid[:3]
     ]
-    return explore_tilt(model, index, frame, config, intrinsics, best_of(full), prior)
+    best = explore_tilt(model, index, mid, config, intrinsics, best_of(full), prior)
+    return solve_lm(model, index, frame, best.q, config, intrinsics, max_iterations=full_iters,
+                    pose_prior=prior)  # fmt: skip
+
+
+def _thinned(frame: FrameData, n: int) -> FrameData:
+    """The frame with about n of its data points."""
+    return FrameData(
+        frame.points[:: max(1, len(frame.points) // n)],
+        frame.n_points_total,
+        frame.depth_m,
+        frame.foreground,
+        frame.nearest_fg,
+        frame.crop_origin,
+    )
 
 
 def scan_pose_prior(model: ArticulatedModel, config: TrackConfig):
