@@ -37,6 +37,8 @@ def main() -> None:
     for path in written:
         if path.parent == args.out / "export":
             print(f"  {path}")
+    n_anybody = sum(1 for p in written if p.parent.name == "anybody")
+    print(f"  {args.out / 'export' / 'anybody'}/ ({n_anybody} files for AnyBody)")
     times_s, angles_deg = read_angles_csv(args.out / "export" / "flex90_angles.csv")
     knee = angles_deg["knee_flexion"]
     print(f"tracked knee flexion {knee.min():.1f}..{knee.max():.1f} deg over {len(times_s)} frames")

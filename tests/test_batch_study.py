@@ -294,7 +294,7 @@ def test_killed_worker_and_corrupted_session(study, simulated, serial_out, clien
     xfail_if_known(known)
 
 
-def test_batch_init_and_cli(study, serial_out, tmp_path):
+def test_batch_init_and_cli(study, serial_out, client, tmp_path):
     folder = tmp_path / "found"
     for sid in ("S01", "S02"):
         (folder / sid).mkdir(parents=True)
@@ -316,6 +316,14 @@ def test_batch_init_and_cli(study, serial_out, tmp_path):
     assert res.exit_code == 0, res.output
     assert res.output.count("skipped") == 3
     assert "3 of 3 trials ok (3 up to date)" in res.output
+
+    # --scheduler joins a running cluster (the workers find the serial outputs up to date)
+    address = client.scheduler.address
+    res = runner.invoke(cli, ["-q", "batch", str(study), "-o", str(serial_out),
+                              "--scheduler", address])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "3 of 3 trials ok (3 up to date)" in res.output
+    assert client.status == "running"  # joining never closes the cluster it joined
 
     res = runner.invoke(cli, ["batch", str(study), "-o", str(serial_out), "--dry-run"])
     assert res.exit_code == 0 and "0 of 3 trials to do" in res.output, res.output

@@ -79,7 +79,7 @@ def test_round_trip_keeps_everything(model, tmp_path):
     max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(
-    subject=st.text(max_size=12),
+    subject=st.text(st.characters(blacklist_characters="\x00"), max_size=12),
     knee=st.floats(-3, 3, allow_nan=False),
     extra=st.dictionaries(st.text(min_size=1, max_size=5), st.integers(), max_size=3),
 )
@@ -130,4 +130,6 @@ def test_failed_write_leaves_no_file(model, tmp_path):
     bad = dataclasses.replace(model, q_scan=np.full(11, np.nan))
     with pytest.raises(FormatError, match="q_scan"):
         write_model(tmp_path / "m.h5", bad)
+    with pytest.raises(FormatError, match="NUL"):
+        write_model(tmp_path / "m.h5", dataclasses.replace(model, subject_id="a\x00b"))
     assert list(tmp_path.iterdir()) == []

@@ -141,6 +141,8 @@ def write_model_group(group: h5py.Group, model: ArticulatedModel) -> None:
 
 
 def _validate_model(model: ArticulatedModel) -> None:
+    if "\x00" in str(model.subject_id):
+        raise FormatError("model subject_id must not contain NUL characters")
     names = tuple(s.name for s in model.segments)
     if names != SEGMENTS:
         raise FormatError(f"model segments must be {SEGMENTS}, got {names}")

@@ -255,9 +255,7 @@ def step_simulate(state: DemoState) -> list[Path]:
 
     out = simulate_session(
         state.out_dir / "simulated",
-        SimulationRequest(
-            motions=(DEMO_TRIAL,), level="realistic", fps=state.fps, seed=state.seed
-        ),
+        SimulationRequest(motions=(DEMO_TRIAL,), level="realistic", fps=state.fps, seed=state.seed),
         state.config,
         progress=state.progress,
     )

@@ -104,7 +104,7 @@ def global_hypotheses(
     axis_d = axes[0]
     across = unit(np.cross(axis_d, view))
     offsets = np.array([a * axis_d + b * across for a in np.arange(-0.6, 0.61, 0.05)
-                        for b in np.arange(-0.2, 0.21, 0.05)])  # fmt: skip
+                        for b in np.arange(-0.4, 0.41, 0.05)])  # fmt: skip
     depth, fg = frame.depth_m, frame.foreground
     scored: list[tuple[float, np.ndarray, np.ndarray]] = []
     for variant in _posture_variants(model):
