@@ -76,8 +76,8 @@ def global_hypotheses(
     """Rigid placements of the scan-pose model on the cloud, best first.
 
     Postures: the scan pose and three stepping postures (``_posture_variants``). Rotations:
-    the model's long axis (mid shank-foot to pelvis) on the camera's up
-    direction when it is known (``up``, the floor normal), otherwise on the cloud's principal
+    the pelvis's Y axis on the camera's up direction when it is known (``up``, the floor
+    normal), otherwise the leg's long axis (mid shank-foot to pelvis) on the cloud's principal
     axis both ways and tilted by +-12 deg about two axes (the cloud may lean, and may hold
     the whole body); each turned to ``n_angles`` angles about that axis. Translations: a
     grid along the cloud's long axis and across the image
@@ -116,7 +116,10 @@ def global_hypotheses(
             nrm.append(seg.normals[sel] @ poses[k, :3, :3].T)
         mp, mn = np.concatenate(pts), np.concatenate(nrm)
         cm = mp.mean(0)
-        axis_m = unit(poses[0, :3, 3] - 0.5 * (poses[2, :3, 3] + poses[3, :3, 3]))
+        if up is not None:  # the pelvis stands upright (its Y axis) whatever the leg does
+            axis_m = poses[0, :3, 1]
+        else:  # only the cloud's long axis is known: align the leg's
+            axis_m = unit(poses[0, :3, 3] - 0.5 * (poses[2, :3, 3] + poses[3, :3, 3]))
         scored += _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view,
                                    depth, fg, intrinsics, per_rotation, variant)  # fmt: skip
     scored.sort(key=lambda st: -st[0])
