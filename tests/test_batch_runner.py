@@ -77,3 +77,13 @@ def test_summary_table():
                                 "(s)", "error"]  # fmt: skip
     assert lines[1].split() == ["S01/flex90", "done", "19/20", "2.50", "12.2"]
     assert lines[2].endswith("S02/s.h5: truncated file")
+
+
+def test_tasks_carry_paths_not_arrays(tmp_path):
+    import pickle
+
+    study = _study(tmp_path)
+    (subject,) = study.subjects
+    # what goes through the scheduler: the subject / trial specs (paths + config), outcomes
+    assert len(pickle.dumps(subject)) < 20_000
+    assert len(pickle.dumps(TrialOutcome("S01/flex90", "done", 20, 20, 1.0, 1.0))) < 1_000

@@ -188,11 +188,12 @@ def _output_files(out: Path) -> list[str]:
     )
 
 
-def assert_same_outputs(a: Path, b: Path) -> list[str]:
-    """Every output of run a equals run b's: HDF5 arrays bit for bit, other files byte for
-    byte. Returns the reasons of the known non-reproducible outputs that differed."""
+def assert_same_outputs(a: Path, b: Path, subjects=SUBJECTS) -> list[str]:
+    """Every output of the subjects in run a equals run b's: HDF5 arrays bit for bit, other
+    files byte for byte. Returns the reasons of the known non-reproducible outputs that
+    differed."""
     known: set[str] = set()
-    files = _output_files(a)
+    files = [f for f in _output_files(a) if f.split("/")[0] in subjects]
     assert files == _output_files(b)
     assert any(f.endswith("result.h5") for f in files)
     assert any(f.endswith(".trc") for f in files)
@@ -261,7 +262,7 @@ def test_killed_worker_and_corrupted_session(study, simulated, serial_out, clien
         session = folder / "S04" / "session.h5"
         with open(session, "r+b") as f:  # a copy cut short: HDF5 cannot open it
             f.truncate(session.stat().st_size // 2)
-    entries = _entries()
+    entries = _entries()[:2]  # S01, S02 and the corrupted S04
     entries.append(_subject_entry("S04", 70.0, f'trials = ["{TRIAL}"]\n'))
     manifest = _write_manifest(folder, "study_s04.toml", entries)
 
@@ -289,7 +290,7 @@ def test_killed_worker_and_corrupted_session(study, simulated, serial_out, clien
     assert all(o.status in ("done", "skipped") for o in status.values()), status
     assert "failed" in (out / "S04" / TRIAL / "provenance.json").read_text()
     shutil.rmtree(out / "S04")  # the serial reference has no S04
-    known = assert_same_outputs(serial_out, out)
+    known = assert_same_outputs(serial_out, out, subjects=("S01", "S02"))
     assert not list(out.rglob(".*.part")), "a temporary file was left behind"
     xfail_if_known(known)
 

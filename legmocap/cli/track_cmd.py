@@ -27,6 +27,10 @@ import click
     "--solver", type=click.Choice(["lm", "complex"]),
     help="Solver (default: [track] solver of the config, lm).",
 )  # fmt: skip
+@click.option(
+    "--workers", type=click.IntRange(1), default=1, show_default=True,
+    help="Track the trials in parallel on a local Dask cluster of N worker processes.",
+)  # fmt: skip
 @click.pass_context
 def track(
     ctx: click.Context,
@@ -36,9 +40,11 @@ def track(
     trials: tuple[str, ...],
     initial_pose: str | None,
     solver: str | None,
+    workers: int,
 ) -> None:
     """Track the trials of SESSION.h5 with the model; resumes an interrupted run."""
     import dataclasses
+    import os
 
     from legmocap.config import Config
     from legmocap.pipeline.track import TrialSummary, track_session
@@ -66,6 +72,27 @@ def track(
             bar.close()  # type: ignore[attr-defined]
 
     summaries: list[TrialSummary] = []
+    if workers > 1:
+        from legmocap.formats.session import open_session
+        from legmocap.pipeline.track_parallel import track_session_parallel
+
+        with open_session(session) as s:
+            names = list(trials) or list(s.trials)
+        if len(names) > 1:
+            with click.progressbar(
+                length=len(names),
+                label="trials",
+                show_pos=True,
+                file=None if not quiet else open(os.devnull, "w"),
+            ) as bar:
+                out = track_session_parallel(
+                    session, model_path, out_path, config, names, workers,
+                    initial_pose=initial_pose, summaries=summaries,
+                    on_trial=lambda _n, _s: bar.update(1),
+                )  # fmt: skip
+            _print_summaries(summaries)
+            click.echo(f"wrote {out} (solver {config.track.solver}, {workers} workers)")
+            return
     try:  # a LegmocapError becomes one line and exit code 1 in the command group
         out = track_session(
             session, model_path, out_path, config, trials=list(trials) or None,
@@ -74,9 +101,13 @@ def track(
     finally:
         for bar in bars.values():
             bar.close()  # type: ignore[attr-defined]
+    _print_summaries(summaries)
+    click.echo(f"wrote {out} (solver {config.track.solver})")
+
+
+def _print_summaries(summaries: list) -> None:
     for s in summaries:
         click.echo(
             f"trial {s.name}: {s.n_frames} frames, tracked {s.tracked}, re-initialised "
             f"{s.reinitialised}, failed {s.failed}, no data {s.no_data} ({s.fps:.1f} frames/s)"
         )
-    click.echo(f"wrote {out} (solver {config.track.solver})")

@@ -40,6 +40,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from distributed.diagnostics.plugin import WorkerPlugin
+
 from legmocap import __version__
 from legmocap.config import config_hash
 from legmocap.errors import ConfigError, LegmocapError
@@ -522,7 +524,22 @@ def make_client(
     n = workers or max(1, len(os.sched_getaffinity(0)))
     # the dashboard on a free port: 8787 may be taken (a warning, an error under pytest)
     lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
-    return Client(lc)
+    client = Client(lc)
+    client.register_plugin(_IgnoreInterrupt(), name="legmocap-ignore-sigint")
+    return client
+
+
+class _IgnoreInterrupt(WorkerPlugin):
+    """Local workers ignore Ctrl-C (SIGINT reaches the whole process group): the client
+    cancels the tasks and closes the cluster instead, without tracebacks from the workers.
+    Applied again to a worker the nanny restarts."""
+
+    def setup(self, worker: Any) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def close_client(client: Any) -> None:

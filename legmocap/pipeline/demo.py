@@ -110,9 +110,14 @@ class TrialAccuracy:
     and Pearson r, over the movement cycle (``cycle_s``, ``samples``; the filtered angles
     of the result, as exported); landmark_rmse_mm : RMS distance of the 11 tracked
     landmarks to their true positions (camera frame, every tracked frame);
+    landmark_offset_mm : (3,) their mean error (camera x, y, z), the part of the error
+    that is a constant offset (the simulated sensor has a depth bias along z, which moves
+    the observed floor too, so the lab-frame exports hardly see it);
+    landmark_rmse_without_offset_mm : the RMSE once that offset is removed;
     joint_centre_rmse_mm : the same per joint centre (RHJC, RKJC, RAJC); frames : frames
-    in the recording; tracked : frames tracked or re-initialised; scored : frames matched
-    to a truth time.
+    in the recording; simulated : frames simulated (the simulated sensor drops some);
+    tracked : frames tracked or re-initialised; scored : tracked frames matched to a
+    truth time.
     """
 
     trial: str
@@ -122,6 +127,8 @@ class TrialAccuracy:
     cycle_s: tuple[float, float]
     samples: int
     landmark_rmse_mm: float
+    landmark_offset_mm: tuple[float, float, float]
+    landmark_rmse_without_offset_mm: float
     joint_centre_rmse_mm: dict[str, float]
     frames: int
     simulated: int
@@ -147,6 +154,8 @@ class TrialAccuracy:
             "cycle_s": [float(self.cycle_s[0]), float(self.cycle_s[1])],
             "samples": self.samples,
             "landmark_rmse_mm": num(self.landmark_rmse_mm),
+            "landmark_offset_mm": [num(x) for x in self.landmark_offset_mm],
+            "landmark_rmse_without_offset_mm": num(self.landmark_rmse_without_offset_mm),
             "joint_centre_rmse_mm": {k: num(v) for k, v in self.joint_centre_rmse_mm.items()},
             "frames": self.frames,
             "simulated": self.simulated,
@@ -160,9 +169,11 @@ class TrialAccuracy:
         }
 
 
-def _rms_mm(d: np.ndarray) -> float:
-    d = d[np.isfinite(d)]
-    return float(1000.0 * np.sqrt(np.mean(d**2))) if d.size else float("nan")
+def _rms_mm(errors_m: np.ndarray) -> float:
+    """RMS length (mm) of error vectors (n, 3) in metres."""
+    if not len(errors_m):
+        return float("nan")
+    return float(1000.0 * np.sqrt(np.mean(np.sum(errors_m**2, axis=1))))
 
 
 def trial_accuracy(
@@ -198,14 +209,18 @@ def trial_accuracy(
     true_pos = truth.landmark_dict
     index = {n: k for k, n in enumerate(tr.marker_names)}
 
-    def dist(names: tuple[str, ...]) -> np.ndarray:
+    def errors(names: tuple[str, ...]) -> np.ndarray:
+        """(n, 3) tracked minus true positions (m) of ``names`` over the scored frames."""
         cols = [n for n in names if n in index and n in true_pos]
         if not cols or not use.any():
-            return np.array([])
+            return np.zeros((0, 3))
         est = np.stack([tr.markers_camera_m[use, index[n]] for n in cols], axis=1)
         ref = np.stack([true_pos[n][j[use]] for n in cols], axis=1)
-        return np.linalg.norm(est - ref, axis=-1).ravel()
+        e = (est - ref).reshape(-1, 3)
+        return e[np.all(np.isfinite(e), axis=1)]
 
+    e_lm = errors(LANDMARKS)
+    bias = e_lm.mean(axis=0) if len(e_lm) else np.full(3, np.nan)
     return TrialAccuracy(
         trial=name,
         rms_deg={a: comp.stats[a].rms for a in comp.angles},
@@ -213,8 +228,10 @@ def trial_accuracy(
         r={a: comp.stats[a].r for a in comp.angles},
         cycle_s=comp.cycle_s,
         samples=comp.samples,
-        landmark_rmse_mm=_rms_mm(dist(LANDMARKS)),
-        joint_centre_rmse_mm={n: _rms_mm(dist((n,))) for n in JOINT_CENTRES},
+        landmark_rmse_mm=_rms_mm(e_lm),
+        landmark_offset_mm=tuple(float(1000.0 * b) for b in bias),
+        landmark_rmse_without_offset_mm=_rms_mm(e_lm - bias),
+        joint_centre_rmse_mm={n: _rms_mm(errors((n,))) for n in JOINT_CENTRES},
         frames=len(tr.times_s),
         simulated=len(t_true),
         tracked=int(tracked.sum()),
@@ -236,9 +253,15 @@ def accuracy_lines(acc: TrialAccuracy) -> list[str]:
                 f"{acc.mean_diff_deg[a]:+5.2f} deg   r {acc.r[a]:.3f}"
             )
     jc = ", ".join(f"{n} {v:.1f}" for n, v in acc.joint_centre_rmse_mm.items())
+    off = acc.landmark_offset_mm
     lines.append(
         f"  landmark RMSE {acc.landmark_rmse_mm:.1f} mm over {len(LANDMARKS)} landmarks and "
-        f"{acc.scored} tracked frames (joint centres {jc} mm)"
+        f"{acc.scored} tracked frames, camera frame (joint centres {jc} mm)"
+    )
+    lines.append(
+        f"  mean offset {math.hypot(*off):.1f} mm (camera x y z "
+        f"{off[0]:+.1f} {off[1]:+.1f} {off[2]:+.1f} mm; the simulated sensor has a depth "
+        f"bias); RMSE {acc.landmark_rmse_without_offset_mm:.1f} mm without it"
     )
     lost = acc.simulated - acc.frames
     lines.append(

@@ -418,7 +418,13 @@ def track_session(
             rec = available[name]
             n = rec.n_frames
             arrays = _empty_arrays(n)
-            tracker = factory(model, config.track, intr, q0)
+            # the floor normal tells the first-frame search which way is up: without it the
+            # search also tries the leg upside down (and is ~3x slower)
+            tracker = (
+                factory(model, config.track, intr, q0, floor_plane=floor)
+                if tracker_factory is None
+                else factory(model, config.track, intr, q0)
+            )
             start = 0
             elapsed = 0.0
             prev = done.get(name)

@@ -75,9 +75,10 @@ def global_hypotheses(
 ) -> list[np.ndarray]:
     """Rigid placements of the scan-pose model on the cloud, best first.
 
-    Postures: the scan pose and three stepping postures (``_posture_variants``). Rotations:
-    the pelvis's Y axis on the camera's up direction when it is known (``up``, the floor
-    normal), otherwise the leg's long axis (mid shank-foot to pelvis) on the cloud's principal
+    Postures: the scan pose and four stepping postures (``_posture_variants``). Rotations:
+    the scan's up (foot to pelvis at the standing scan pose) on the camera's up direction when
+    it is known (``up``, the floor normal), otherwise the leg's long axis (mid shank-foot to
+    pelvis) on the cloud's principal
     axis both ways and tilted by +-12 deg about two axes (the cloud may lean, and may hold
     the whole body); each turned to ``n_angles`` angles about that axis. Translations: a
     grid along the cloud's long axis and across the image
@@ -107,6 +108,10 @@ def global_hypotheses(
                         for b in np.arange(-0.4, 0.41, 0.05)])  # fmt: skip
     depth, fg = frame.depth_m, frame.foreground
     scored: list[tuple[float, np.ndarray, np.ndarray]] = []
+    # the subject stands straight in the scan: up is from the foot to the pelvis there
+    scan_up = unit(
+        model.segments[0].T_scan_segment[:3, 3] - model.segments[3].T_scan_segment[:3, 3]
+    )
     for variant in _posture_variants(model):
         poses = forward_kinematics(model, variant)  # in the scan frame
         pts, nrm = [], []
@@ -116,8 +121,8 @@ def global_hypotheses(
             nrm.append(seg.normals[sel] @ poses[k, :3, :3].T)
         mp, mn = np.concatenate(pts), np.concatenate(nrm)
         cm = mp.mean(0)
-        if up is not None:  # the pelvis stands upright (its Y axis) whatever the leg does
-            axis_m = poses[0, :3, 1]
+        if up is not None:  # the trunk stays upright whatever the leg does: the scan's up
+            axis_m = scan_up
         else:  # only the cloud's long axis is known: align the leg's
             axis_m = unit(poses[0, :3, 3] - 0.5 * (poses[2, :3, 3] + poses[3, :3, 3]))
         scored += _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view,
@@ -130,9 +135,9 @@ def global_hypotheses(
 
 
 def _posture_variants(model: ArticulatedModel) -> list[np.ndarray]:
-    """The scan pose and three stepping postures (leg forward, far forward, back)."""
+    """The scan pose and four stepping postures (leg forward by three amounts, back)."""
     out = []
-    for hip_deg, knee_deg in ((0.0, 0.0), (20.0, 10.0), (40.0, 5.0), (-15.0, 25.0)):
+    for hip_deg, knee_deg in ((0.0, 0.0), (15.0, 10.0), (30.0, 5.0), (45.0, 5.0), (-15.0, 25.0)):
         q = model.q_scan.copy()
         q[6] += np.radians(hip_deg)
         q[9] += np.radians(knee_deg)
@@ -151,7 +156,8 @@ def _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view, dept
             front = (mn @ R.T) @ view < -0.2
             if front.sum() < 10:
                 continue
-            xs = x0[front][None] + offsets[:, None, :]  # (O, P, 3)
+            vis = x0[front][:: max(1, int(front.sum()) // 150)]  # ~150 points score well
+            xs = vis[None] + offsets[:, None, :]  # (O, P, 3)
             if depth is None or fg is None:
                 scored += [(0.0, make_transform(R, cd - R @ cm + o), variant) for o in offsets[:1]]
                 continue
@@ -159,7 +165,7 @@ def _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view, dept
                 score, shift = _placement_score(xs, depth, fg, intrinsics)
                 xs = xs + shift[:, None, None] * view
             score, _ = _placement_score(xs, depth, fg, intrinsics)
-            t_all = xs.mean(1) - x0[front].mean(0) + cd - R @ cm
+            t_all = xs.mean(1) - vis.mean(0) + cd - R @ cm
             for j in np.argsort(-score)[:per_rotation]:  # keep the hypotheses diverse
                 scored.append((float(score[j]), make_transform(R, t_all[j]), variant))
     return scored
