@@ -8,13 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from legmocap.cli.main import cli
 from legmocap.config import Config
 from legmocap.kinematics.landmarks import ANGLES
-from legmocap.pipeline.demo import STEPS, DemoStep, run_demo
+from legmocap.pipeline.demo import STEPS, DemoStep, run_demo, trial_accuracy
 
 TRIAL = "flex90"
 
@@ -101,6 +102,19 @@ def test_demo_prints_its_accuracy_against_the_truth(demo_run):
     comp = json.loads((out / "compare" / "compare.json").read_text(encoding="utf-8"))
     for a in ANGLES:
         assert comp["angles"][a]["rms"] == pytest.approx(acc["angles_deg"][a]["rms"])
+
+
+def test_landmark_offset_splits_the_error_exactly(demo_run):
+    out, proc = demo_run
+    acc = trial_accuracy(out / "result.h5", out / "simulated" / "truth" / f"{TRIAL}.npz")
+    # mean squared error = |mean error|^2 + mean squared error about the mean
+    total = acc.landmark_rmse_mm**2
+    parts = (
+        float(np.sum(np.square(acc.landmark_offset_mm))) + acc.landmark_rmse_without_offset_mm**2
+    )
+    assert total == pytest.approx(parts, rel=1e-9)
+    assert acc.scored <= acc.tracked <= acc.frames <= acc.simulated
+    assert "mean offset" in proc.stdout
 
 
 def test_demo_refuses_a_non_empty_folder(tmp_path):

@@ -10,7 +10,6 @@ unless the whole build succeeds.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 
 from legmocap.config import Config, ModelConfig
 from legmocap.errors import FormatError, ModelBuildError
+from legmocap.formats.hashing import file_sha256
 from legmocap.formats.landmarks import read_landmarks
 from legmocap.formats.model_file import write_model
 from legmocap.formats.ply import Scan, read_scan
@@ -37,13 +37,7 @@ __all__ = ["build_model_file", "build_model_from_files", "fuse_scan_file", "sha2
 log = logging.getLogger(__name__)
 
 
-def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+sha256_file = file_sha256
 
 
 def _scan_points(scan: Scan, voxel_size_m: float) -> tuple[np.ndarray, np.ndarray | None]:

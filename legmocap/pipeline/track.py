@@ -22,7 +22,6 @@ initial_q); a tracker whose state cannot be saved restarts an interrupted trial.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import pickle
@@ -40,6 +39,7 @@ from legmocap import __version__
 from legmocap.config import Config, config_hash, config_to_dict
 from legmocap.errors import FormatError, LegmocapError, TrackingError
 from legmocap.formats.atomic import atomic_path
+from legmocap.formats.hashing import file_sha256
 from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
@@ -86,12 +86,7 @@ def _utc_now() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
+_sha256 = file_sha256
 
 
 def partial_path(out_path: str | Path) -> Path:
