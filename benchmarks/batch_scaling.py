@@ -3,9 +3,9 @@
 A simulated subject (one trial) is copied to ``--subjects`` subjects, so every subject is the
 same amount of work; the study runs on a local cluster of 1 worker, then of 2 workers (each
 one process, one thread), each time into a fresh output folder. Worker start-up is excluded
-(the workers import the pipeline before the clock starts) and reported separately. Then the
-scheduler overhead per task is measured with many no-op tasks (``abs``), in one batch
-(throughput) and one at a time (round trip).
+and reported separately: each worker first processes one subject into a scratch folder
+(imports, numba compilation). Then the scheduler overhead per task is measured with many
+no-op tasks (``abs``), in one batch (throughput) and one at a time (round trip).
 
     .venv/bin/python benchmarks/batch_scaling.py [--subjects 4] [--frames 30] [--tasks 2000]
 
@@ -64,11 +64,16 @@ def make_study(folder: Path, subjects: int, frames: int) -> Path:
     return manifest
 
 
-def _warm_up() -> None:
-    import legmocap.pipeline.export  # noqa: F401
-    import legmocap.pipeline.model_build  # noqa: F401
-    import legmocap.pipeline.track  # noqa: F401
-    import legmocap.tracking.tracker  # noqa: F401
+def _warm_up(manifest: str, scratch: str) -> None:
+    """On a worker: process the first subject once into a scratch folder, so that imports
+    and numba's compilation (cached on disk, but invalidated by every code change) are not
+    timed."""
+    from legmocap.pipeline.batch import _model_or_error, process_trial
+
+    subject = read_manifest(manifest).subjects[0]
+    out = Path(scratch) / str(os.getpid())
+    model, error = _model_or_error(subject, str(out))
+    process_trial(subject.trials[0], model, out, model_error=error)
 
 
 def time_study(manifest: Path, out: Path, workers: int) -> tuple[float, float, float, list]:
@@ -77,7 +82,7 @@ def time_study(manifest: Path, out: Path, workers: int) -> tuple[float, float, f
     client = make_client(workers=workers)
     try:
         client.wait_for_workers(workers)
-        client.run(_warm_up)
+        client.run(_warm_up, str(manifest), str(out.parent / f"warm_{workers}w"))
         startup = time.perf_counter() - t0
         cpu0 = client.run(time.process_time)
         t1 = time.perf_counter()
@@ -151,7 +156,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"scheduler overhead: {batch_ms:.2f} ms per no-op task ({args.tasks} tasks, "
           f"2 workers); {trip_ms:.1f} ms round trip of one task")  # fmt: skip
-    print(f"target speed-up >= 1.7x: {'met' if base / rows[1][2] >= 1.7 else 'NOT met'}")
+    speedup = base / rows[1][2]
+    cpu_1, cpu_2 = rows[0][3], rows[1][3]
+    if cpu_1 > 0 and cpu_2 > 0:  # the parallel run's extra work (scheduling, contention)
+        print(f"worker CPU on 2 workers / on 1 worker: {cpu_2 / cpu_1:.2f}")
+    busy = os.getloadavg()[0] > (os.cpu_count() or 2) + 1.5  # our 2 workers count too
+    print(f"target speed-up >= 1.7x (wall): {'met' if speedup >= 1.7 else 'NOT met'}"
+          f"{' (machine busy: wall times are not reliable)' if busy else ''}")  # fmt: skip
     return 0
 
 

@@ -136,7 +136,9 @@ class PreprocessConfig:
         gt=0,
     )
     voxel_size_m: float = _opt(0.002, "voxel grid edge of the processed cloud", gt=0, le=0.05)
-    estimate_normals: bool = _opt(True, "estimate normals of the processed cloud")
+    estimate_normals: bool = _opt(
+        False, "estimate normals of the processed cloud (the tracker does not use them)"
+    )
     normal_neighbours: int = _opt(12, "neighbours used for a normal", ge=3)
     background_fill_radius_px: int = _opt(
         2,

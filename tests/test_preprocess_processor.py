@@ -11,6 +11,7 @@ from legmocap.geometry.rotations import rot_x
 from legmocap.preprocess.background import background_threshold
 from legmocap.preprocess.cloud import ProcessedCloud
 from legmocap.preprocess.floor import fit_floor_plane, plane_distance
+from legmocap.preprocess.outliers import mean_neighbour_distance, outlier_thresholds
 from legmocap.preprocess.processor import FrameProcessor
 
 CAM = CameraIntrinsics(
@@ -132,7 +133,7 @@ def test_background_holes() -> None:
 
 def test_full_pipeline_normals_face_camera_and_voxels_reduce() -> None:
     background = np.stack([_render(False, 0.0015, s) for s in range(3)])
-    cfg = PreprocessConfig(voxel_size_m=0.01)
+    cfg = PreprocessConfig(voxel_size_m=0.01, estimate_normals=True)
     fp = FrameProcessor(CAM, background, cfg)
     cloud = fp.process(_render(True, 0.0015, 7), 0.0)
     assert 0 < cloud.n_points < _box_mask().sum()
@@ -158,3 +159,52 @@ def test_wrong_shapes_are_errors() -> None:
         fp.process(np.zeros((10, 10), np.uint16), 0.0)
     empty = fp.process(np.zeros((CAM.height, CAM.width), np.uint16), 0.0)
     assert empty.is_empty and empty.points_m.shape == (0, 3)
+
+
+def test_normals_off_by_default_the_tracker_does_not_read_them() -> None:
+    assert PreprocessConfig().estimate_normals is False
+    cloud = FrameProcessor(CAM, None, PreprocessConfig()).process(_render(True), 0.0)
+    assert cloud.normals is None and cloud.n_points > 0
+
+
+def _reference_process(fp: FrameProcessor, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The processing written plainly with numpy and the k-d tree definition of the outlier
+    removal: (points after the voxel grid, foreground)."""
+    c = fp.config
+    flat = depth.astype(np.float32).ravel() * np.float32(1.0 / CAM.depth_scale)
+    keep = (flat >= c.min_depth_m) & (flat <= c.max_depth_m) & (flat > 0)
+    idx = np.flatnonzero(keep & (flat < fp._threshold))
+    z = flat[idx].astype(float)
+    pts = np.column_stack([fp._rx[idx] * z, fp._ry[idx] * z, z])
+    sel = plane_distance(pts, fp.floor_plane) > c.floor_margin_m
+    idx, pts = idx[sel], pts[sel]
+    tau = outlier_thresholds(pts, c.outlier_mean_distance_m, c.outlier_mean_distance_px, CAM.fx)
+    sel = mean_neighbour_distance(pts, c.outlier_neighbours) <= tau
+    idx, pts = idx[sel], pts[sel]
+    vox = np.floor(pts / c.voxel_size_m).astype(np.int64)
+    _, first, inverse = np.unique(vox, axis=0, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))  # voxels in the order of first points
+    ids = rank[inverse.ravel()]
+    sums = np.zeros((len(first), 3))
+    np.add.at(sums, ids, pts)  # in point order, as the voxel grid sums
+    counts = np.bincount(ids, minlength=len(first)).astype(float)
+    foreground = np.zeros(flat.shape, bool)
+    foreground[idx] = True
+    return sums / counts[:, None], foreground.reshape(depth.shape)
+
+
+def test_processing_equals_the_plain_numpy_definition() -> None:
+    background = np.stack([_render(False, 0.0015, s) for s in range(3)])
+    cfg = PreprocessConfig(outlier_neighbours=40, outlier_mean_distance_px=3.0)
+    fp = FrameProcessor(CAM, background, cfg)
+    depth = _render(True, 0.002, 11)
+    rng = np.random.default_rng(4)  # flying pixels: outliers in front of the box
+    v, u = rng.integers(30, 100, 60), rng.integers(40, 120, 60)
+    depth[v, u] = rng.integers(600, 1500, 60)
+    cloud = fp.process(depth, 0.0)
+    ref_points, ref_foreground = _reference_process(fp, depth)
+    assert np.array_equal(cloud.foreground, ref_foreground)
+    assert 0 < ref_foreground.sum() < _box_mask().sum() + 60  # some flying pixels removed
+    assert np.array_equal(cloud.points_m, ref_points)
+    assert np.array_equal(cloud.depth_m, depth.astype(np.float32) * np.float32(1.0 / 1000.0))

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from legmocap.config import Config
-from legmocap.errors import AnalysisError, SimulationError
+from legmocap.errors import AnalysisError, ExportError, SimulationError
 from legmocap.kinematics.landmarks import ANGLES, JOINT_CENTRES, LANDMARKS
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "STEPS",
     "run_demo",
     "trial_accuracy",
+    "accuracy_lines",
     "step_simulate",
     "step_build_model",
     "step_model_picture",
@@ -68,7 +69,6 @@ class DemoState:
     seed: int = 0
     fps: float = 30.0
     files: dict[str, Path] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
     lines: list[str] = field(default_factory=list)
     progress: Progress | None = None
     records: list[StepRecord] = field(default_factory=list)
@@ -111,8 +111,7 @@ class TrialAccuracy:
     of the result, as exported); landmark_rmse_mm : RMS distance of the 11 tracked
     landmarks to their true positions (camera frame, every tracked frame);
     landmark_offset_mm : (3,) their mean error (camera x, y, z), the part of the error
-    that is a constant offset (the simulated sensor has a depth bias along z, which moves
-    the observed floor too, so the lab-frame exports hardly see it);
+    that is a constant offset (the simulated sensor has a depth bias, along z);
     landmark_rmse_without_offset_mm : the RMSE once that offset is removed;
     joint_centre_rmse_mm : the same per joint centre (RHJC, RKJC, RAJC); frames : frames
     in the recording; simulated : frames simulated (the simulated sensor drops some);
@@ -201,8 +200,10 @@ def trial_accuracy(
 
     truth = read_trial_truth(truth_path)
     t_true = np.asarray(truth.times_s, float)
-    half = 0.5 * float(np.median(np.diff(t_true))) if t_true.size > 1 else 1e-3
-    j = np.clip(np.searchsorted(t_true, tr.times_s), 1, max(t_true.size - 1, 1))
+    if t_true.size < 2:
+        raise AnalysisError(f"{truth_path}: the truth needs at least 2 frames")
+    half = 0.5 * float(np.median(np.diff(t_true)))
+    j = np.clip(np.searchsorted(t_true, tr.times_s), 1, t_true.size - 1)
     j = np.where(np.abs(t_true[j - 1] - tr.times_s) <= np.abs(t_true[j] - tr.times_s), j - 1, j)
     matched = np.abs(t_true[j] - tr.times_s) <= half + 1e-9
     use = tracked & matched
@@ -298,7 +299,6 @@ def step_simulate(state: DemoState) -> list[Path]:
         f"trial {DEMO_TRIAL}: {n} frames at {state.fps:g} Hz ({n / state.fps:.1f} s), "
         f"{dropped} dropped by the simulated sensor; Kinect v2 noise and realism effects"
     )
-    state.notes.append(f"simulated trial {', '.join(out.trials)} with ground truth")
     return [p for p in (out.session, out.scan_ply, out.scan_pp, state.files["truth"]) if p]
 
 
@@ -384,7 +384,7 @@ def step_export(state: DemoState) -> list[Path]:
     }
     missing = [k for k, p in shown.items() if not p.exists()]
     if missing:
-        raise SimulationError(f"{out}: the export lacks {', '.join(missing)}")
+        raise ExportError(f"{out}: the export lacks {', '.join(missing)}")
     state.files.update(shown)
     n_any = sum(1 for p in paths if shown["anybody"] in Path(p).parents)
     state.lines.append(

@@ -8,8 +8,9 @@
     [config]                      # study-level overrides, one table per stage
     track = { filter_cutoff_hz = 3.0 }
 
-    [cluster]                     # resources for --cluster slurm|pbs|sge (dask-jobqueue)
-    cores = 2
+    [cluster]                     # resources of one job for --cluster slurm|pbs|sge
+    jobs = 4                      # (dask-jobqueue keywords), and how many jobs to start
+    cores = 1
     memory = "8GB"
     walltime = "02:00:00"
     queue = "normal"

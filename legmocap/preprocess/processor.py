@@ -9,14 +9,20 @@ Steps (every parameter from :class:`legmocap.config.PreprocessConfig`):
 4. floor removal (:mod:`.floor`): points within ``floor_margin_m`` above the floor plane of
    the background (or below it) drop;
 5. statistical outlier removal (:mod:`.outliers`), exact and fast;
-6. normals per pixel (:mod:`.normals`), oriented toward the camera (optional);
+6. normals per pixel (:mod:`.normals`), oriented toward the camera (optional, off by
+   default: the tracker does not read them);
 7. voxel grid (:mod:`.voxel`): points (and normals) averaged per ``voxel_size_m`` voxel.
+
+Steps 1-3 are one compiled pass over the pixels. ``benchmarks/preprocess_speed.py`` times
+the processing on one core against the first implementation and checks that the results
+are identical.
 """
 
 from __future__ import annotations
 
 import logging
 
+import numba
 import numpy as np
 
 from legmocap.config import PreprocessConfig
@@ -32,6 +38,30 @@ from legmocap.preprocess.voxel import voxel_average
 __all__ = ["FrameProcessor"]
 
 _log = logging.getLogger(__name__)
+
+
+@numba.njit(cache=True)
+def _depth_to_points(depth, scale, zmin, zmax, threshold, rx, ry):  # pragma: no cover - jitted
+    # one pass over the pixels: depth in metres (float32, as numpy computes it), the pixels
+    # in range and nearer than the background threshold, and their points z * [rx, ry, 1]
+    n = depth.shape[0]
+    depth_m = np.empty(n, np.float32)
+    idx = np.empty(n, np.int64)
+    m = 0
+    for j in range(n):
+        zf = np.float32(depth[j]) * scale
+        depth_m[j] = zf
+        if zf >= zmin and zf <= zmax and zf > 0 and zf < threshold[j]:
+            idx[m] = j
+            m += 1
+    points = np.empty((m, 3))
+    for a in range(m):
+        j = idx[a]
+        z = np.float64(depth_m[j])
+        points[a, 0] = rx[j] * z
+        points[a, 1] = ry[j] * z
+        points[a, 2] = z
+    return depth_m, idx[:m].copy(), points
 
 
 class FrameProcessor:
@@ -104,13 +134,17 @@ class FrameProcessor:
         if depth.shape != self.shape:
             raise FormatError(f"depth frame is {depth.shape}, the camera is {self.shape}")
         scale = np.float32(1.0 / self.intrinsics.depth_scale)
-        depth_m = depth.astype(np.float32) * scale
-        flat = depth_m.ravel()
-        keep = (flat >= c.min_depth_m) & (flat <= c.max_depth_m) & (flat > 0)
-        keep &= flat < self._threshold
-        idx = np.flatnonzero(keep)
-        z = flat[idx].astype(np.float64)
-        points = np.column_stack([self._rx[idx] * z, self._ry[idx] * z, z])
+        # comparisons in float32 (numpy's rule for a float32 array and a Python float)
+        flat_m, idx, points = _depth_to_points(
+            np.ascontiguousarray(depth).ravel(),
+            scale,
+            np.float32(c.min_depth_m),
+            np.float32(c.max_depth_m),
+            self._threshold,
+            self._rx,
+            self._ry,
+        )
+        depth_m = flat_m.reshape(self.shape)
         if np.isfinite(self._floor[0]) and len(points):
             sel = floor_keep_mask(points, self._floor, c.floor_margin_m)
             idx, points = idx[sel], points[sel]
@@ -122,11 +156,11 @@ class FrameProcessor:
                 points, c.outlier_neighbours, tau, cell_size=1.0 / self.intrinsics.fx
             )
             idx, points = idx[sel], points[sel]
-        foreground = np.zeros(flat.shape, bool)
+        foreground = np.zeros(flat_m.shape, bool)
         foreground[idx] = True
         normals = None
         if c.estimate_normals:
-            index = np.full(flat.shape, -1, np.int64)
+            index = np.full(flat_m.shape, -1, np.int64)
             index[idx] = np.arange(len(idx))
             normals = image_normals(
                 index.reshape(self.shape), points, c.normal_radius_px, c.normal_max_jump_m

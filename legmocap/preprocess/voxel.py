@@ -15,27 +15,45 @@ __all__ = ["voxel_average"]
 
 
 @numba.njit(cache=True)
-def _voxel_ids(keys):  # pragma: no cover - jitted
-    n = keys.shape[0]
+def _voxel_ids(points, voxel_size_m):  # pragma: no cover - jitted
+    # voxel index floor(p / size) per axis (as numpy computes it), shifted to start at 0,
+    # one integer key per voxel, then an open-addressing table (key and id side by side:
+    # one cache line per probe) gives each voxel its id in the order of its first point
+    n = points.shape[0]
+    vox = np.empty((n, 3), np.int64)
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = np.iinfo(np.int64).max
+        hi[a] = np.iinfo(np.int64).min
+    for i in range(n):
+        for a in range(3):
+            v = np.int64(np.floor(points[i, a] / voxel_size_m))
+            vox[i, a] = v
+            if v < lo[a]:
+                lo[a] = v
+            if v > hi[a]:
+                hi[a] = v
+    d1 = hi[1] - lo[1] + 1
+    d2 = hi[2] - lo[2] + 1
     size = 1
     while size < 2 * n:
         size *= 2
-    table_key = np.empty(size, np.int64)
-    table_id = np.full(size, -1, np.int64)
+    table = np.full(2 * size, -1, np.int64)
     ids = np.empty(n, np.int64)
     m = 0
     for i in range(n):
-        key = keys[i]
+        key = ((vox[i, 0] - lo[0]) * d1 + (vox[i, 1] - lo[1])) * d2 + (vox[i, 2] - lo[2])
         h = (key * np.int64(-7046029254386353131)) & (size - 1)  # Fibonacci hashing
         while True:
-            if table_id[h] < 0:
-                table_id[h] = m
-                table_key[h] = key
+            if table[2 * h + 1] < 0:
+                table[2 * h] = key
+                table[2 * h + 1] = m
                 ids[i] = m
                 m += 1
                 break
-            if table_key[h] == key:
-                ids[i] = table_id[h]
+            if table[2 * h] == key:
+                ids[i] = table[2 * h + 1]
                 break
             h = (h + 1) & (size - 1)
     return ids, m
@@ -82,11 +100,7 @@ def voxel_average(
     p = np.ascontiguousarray(points_m, dtype=np.float64)
     if len(p) == 0:
         return p.reshape(0, 3), None if normals is None else np.zeros((0, 3))
-    idx = np.floor(p / voxel_size_m).astype(np.int64)
-    idx -= idx.min(axis=0)
-    dims = idx.max(axis=0) + 1
-    keys = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
-    ids, m = _voxel_ids(keys)
+    ids, m = _voxel_ids(p, float(voxel_size_m))
     nrm = p if normals is None else np.ascontiguousarray(normals, dtype=np.float64)
     out, nout = _average(p, nrm, ids, m, normals is not None)
     return out, None if normals is None else nout
