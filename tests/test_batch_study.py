@@ -46,11 +46,7 @@ S01_EXTRA = f'trials = ["{TRIAL}"]\n[subjects.references]\n{TRIAL} = "S01/truth.
 #: files whose content legitimately differs between two runs (times, paths)
 RUN_RECORDS = {"provenance.json", "model.provenance.json", "summary.csv"}
 #: outputs known not to be reproducible yet, and why (reported, the test xfails on them)
-KNOWN_NONDETERMINISTIC = {
-    "/export/Geometry/": "legmocap/formats/osim.py surface_mesh: Open3D's Poisson "
-    "reconstruction with n_threads=-1 gives a different mesh on every run (n_threads=1 is "
-    "reproducible)",
-}
+KNOWN_NONDETERMINISTIC: dict[str, str] = {}
 
 
 STAGES = (

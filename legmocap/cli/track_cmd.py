@@ -44,7 +44,6 @@ def track(
 ) -> None:
     """Track the trials of SESSION.h5 with the model; resumes an interrupted run."""
     import dataclasses
-    import os
 
     from legmocap.config import Config
     from legmocap.pipeline.track import TrialSummary, track_session
@@ -83,7 +82,7 @@ def track(
                 length=len(names),
                 label="trials",
                 show_pos=True,
-                file=None if not quiet else open(os.devnull, "w"),
+                hidden=quiet,
             ) as bar:
                 out = track_session_parallel(
                     session, model_path, out_path, config, names, workers,

@@ -325,8 +325,9 @@ def surface_mesh(points_m: np.ndarray, normals: np.ndarray | None) -> tuple[np.n
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
             pc.normals = o3d.utility.Vector3dVector(np.asarray(normals, float))
             with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+                # one thread: multi-threaded Poisson gives different triangles every run
                 mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-                    pc, depth=6, linear_fit=True
+                    pc, depth=6, linear_fit=True, n_threads=1
                 )
             dens = np.asarray(dens)
             if len(dens):

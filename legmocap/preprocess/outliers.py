@@ -13,7 +13,7 @@ about 0.8 m. :func:`outlier_thresholds` therefore lets the threshold grow with d
 rule exactly.
 
 :func:`statistical_inlier_mask` gives exactly the result of the definition, about 30 times
-faster than a k-d tree query (CPU time 11 ms instead of 330 ms for the 16 000 points of a
+faster than a k-d tree query (CPU time 10 ms instead of 330 ms for the 16 000 points of a
 simulated realistic frame), by deciding most points with bounds:
 
 1. points are binned in a grid over their normalised image coordinates ``(x/z, y/z)``
@@ -248,12 +248,15 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
             if full:
                 cx0, cx1, cy0, cy1 = 0, ncx - 1, 0, ncy - 1
             else:
-                dx = rad * np.sqrt(1.0 + xn[i] * xn[i]) / (z[i] - rad)
-                dy = rad * np.sqrt(1.0 + yn[i] * yn[i]) / (z[i] - rad)
-                cx0 = max(0, int(np.floor((xn[i] - dx - x0) / cs)) - 1)
-                cx1 = min(ncx - 1, int(np.floor((xn[i] + dx - x0) / cs)) + 1)
-                cy0 = max(0, int(np.floor((yn[i] - dy - y0) / cs)) - 1)
-                cy1 = min(ncy - 1, int(np.floor((yn[i] + dy - y0) / cs)) + 1)
+                # the box widened by 1e-9 + 1e-12 (far more than the rounding of dx and the
+                # box ends): the cells are computed as the points' cells were, by monotone
+                # roundings, so a point inside the box lies in the cells found
+                dx = rad * np.sqrt(1.0 + xn[i] * xn[i]) / (z[i] - rad) * (1.0 + _REL) + 1e-12
+                dy = rad * np.sqrt(1.0 + yn[i] * yn[i]) / (z[i] - rad) * (1.0 + _REL) + 1e-12
+                cx0 = max(0, int(np.floor((xn[i] - dx - x0) / cs)))
+                cx1 = min(ncx - 1, int(np.floor((xn[i] + dx - x0) / cs)))
+                cy0 = max(0, int(np.floor((yn[i] - dy - y0) / cs)))
+                cy1 = min(ncy - 1, int(np.floor((yn[i] + dy - y0) / cs)))
             r2 = rad * rad
             inv = _NBINS / r2
             c = 0
@@ -344,6 +347,33 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     return keep, stage
 
 
+@numba.njit(cache=True)
+def _grid(p, mean, cs):  # pragma: no cover - jitted
+    # normalised image coordinates, their cells of size cs from the smallest, the centred
+    # points and the depths (what numpy's x / z, floor((x - min) / cs) and p - mean give)
+    n = p.shape[0]
+    xn = np.empty(n)
+    yn = np.empty(n)
+    z = np.empty(n)
+    pc = np.empty((n, 3))
+    x0 = np.inf
+    y0 = np.inf
+    for i in range(n):
+        xn[i] = p[i, 0] / p[i, 2]
+        yn[i] = p[i, 1] / p[i, 2]
+        z[i] = p[i, 2]
+        x0 = min(x0, xn[i])
+        y0 = min(y0, yn[i])
+        for a in range(3):
+            pc[i, a] = p[i, a] - mean[a]
+    gx = np.empty(n, np.int64)
+    gy = np.empty(n, np.int64)
+    for i in range(n):
+        gx[i] = np.int64(np.floor((xn[i] - x0) / cs))
+        gy[i] = np.int64(np.floor((yn[i] - y0) / cs))
+    return pc, z, xn, yn, gx, gy, x0, y0
+
+
 def statistical_inlier_mask(
     points_m: np.ndarray,
     k: int,
@@ -366,15 +396,9 @@ def statistical_inlier_mask(
     if np.any(p[:, 2] <= 0):
         raise ValueError("statistical_inlier_mask: points must have z > 0")
     kk = min(int(k), n - 1)
-    xn = p[:, 0] / p[:, 2]
-    yn = p[:, 1] / p[:, 2]
-    x0, y0 = xn.min(), yn.min()
-    gx = np.floor((xn - x0) / cell_size).astype(np.int64)
-    gy = np.floor((yn - y0) / cell_size).astype(np.int64)
-    ncx, ncy = int(gx.max()) + 1, int(gy.max()) + 1
     # distances from centred coordinates (smaller cancellation in the block sums); the
     # ball-to-box bound from the true depths and normalised coordinates
-    pc = np.ascontiguousarray(p - p.mean(axis=0))
-    z = np.ascontiguousarray(p[:, 2])
+    pc, z, xn, yn, gx, gy, x0, y0 = _grid(p, p.mean(axis=0), float(cell_size))
+    ncx, ncy = int(gx.max()) + 1, int(gy.max()) + 1
     keep, _ = _kernel(pc, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cell_size, tau, kk)
     return keep

@@ -188,17 +188,8 @@ class Tracker:
         results = []
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
-                results.append(
-                    solve_lm(
-                        self.model,
-                        self.index,
-                        frame,
-                        q,
-                        cfg,
-                        self.intrinsics,
-                        max_iterations=max(cfg.max_iterations, 20),
-                    )  # fmt: skip
-                )
+                results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
+                                        max_iterations=max(cfg.max_iterations, 20)))  # fmt: skip
             best = best_of(results)
             if self._ok(best):
                 return best
