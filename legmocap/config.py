@@ -235,6 +235,9 @@ class TrackConfig:
     reinit_after_failures: int = _opt(
         5, "consecutive failed frames before a global re-initialisation", ge=1
     )
+    min_segment_inliers: int = _opt(
+        10, "a frame fails when a segment has fewer data inliers than this", ge=0
+    )
 
 
 @dataclass(frozen=True)

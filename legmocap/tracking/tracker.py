@@ -23,6 +23,7 @@ import numpy as np
 from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.models.articulated import N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.closest import model_index
@@ -136,7 +137,18 @@ class Tracker:
             np.all(np.isfinite(res.q))
             and s.inlier_ratio >= self.config.min_inlier_ratio
             and s.rmse_m <= self.config.max_rmse_m
+            # a segment with (almost) no data of its own is not tracked: e.g. the leg model
+            # fitted to the other leg, its pelvis in mid-air, fits well by rmse and coverage
+            and int(np.min(s.segment_inliers)) >= self.config.min_segment_inliers
+            and self._upright(res.q)
         )
+
+    def _upright(self, q: np.ndarray) -> bool:
+        """False when the floor is known and the pelvis Y (superior) axis points down: a
+        leg fitted upside down can fit the cloud well by rmse and coverage."""
+        if self.up is None or not np.all(np.isfinite(q)):
+            return True
+        return float(rotvec_to_matrix(q[3:6])[:, 1] @ self.up) > 0.0
 
     def _solve(self, frame, q0, q_pred) -> SolveResult:
         if self.config.solver == "complex":
