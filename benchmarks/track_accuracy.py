@@ -51,6 +51,8 @@ REALISM = (
 )  # fmt: skip
 #: the simulated scan loses the sole (points below 1 cm), so RHEE can sit ~3 cm from it
 MODEL_CONFIG = ModelConfig(max_landmark_distance_m=0.04)
+#: a tracked frame whose landmarks are off by more than this (RMS, mm) is wrong
+WRONG_MM = 30.0
 TARGETS = {"clean_rms": 1.0, "real_sd": 2.0, "real_rms": 3.0, "lm_mm": 10.0, "tracked": 0.99}
 
 
@@ -66,6 +68,10 @@ class CaseResult:
     tracked_fraction: float
     ms_per_frame: float
     statuses: dict
+    #: scored frames reported tracked whose landmark RMS error exceeds WRONG_MM (wrong fits
+    #: that failure detection missed), and frames marked failed while tracked frames exist
+    wrong_tracked: int = 0
+    n_scored: int = 0
 
 
 @dataclasses.dataclass
@@ -144,6 +150,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     statuses: dict[str, int] = {}
     scored = 0
     n_tracked = 0
+    wrong = 0
     t_total = 0.0
     truth_lm = truth.landmark_dict
     for i, cloud in case.clouds:
@@ -165,6 +172,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         common = [n for n in names if n in truth_lm]
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
+        if np.sqrt(np.mean(lm_err[-1] ** 2)) * 1e3 > WRONG_MM:
+            wrong += 1
     diff = est - truth.angles_deg
     cfg = config or TrackConfig()
     qf = filter_coordinates(q_all, case.fps, cfg.filter_cutoff_hz, cfg.filter_order,
@@ -188,6 +197,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         tracked_fraction=n_tracked / max(scored, 1),
         ms_per_frame=1e3 * t_total / max(len(case.clouds) - 1, 1),
         statuses=statuses,
+        wrong_tracked=wrong,
+        n_scored=scored,
     )
 
 
@@ -241,7 +252,8 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     if not filtered:
         print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
               f"{100 * r.tracked_fraction:.1f} %, tracking {r.ms_per_frame:.1f} CPU ms/frame, "
-              f"{r.statuses}")  # fmt: skip
+              f"{r.statuses}, tracked but wrong (> {WRONG_MM:.0f} mm) {r.wrong_tracked} "
+              f"of {r.n_scored}")  # fmt: skip
     kind = "filtered (2 Hz Butterworth, as exported)" if filtered else "raw per-frame"
     print(f"  {kind}\n  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")
     for k, name in enumerate(ANGLES):

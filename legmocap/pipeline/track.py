@@ -162,7 +162,7 @@ _PER_FRAME = {
     "converged": ((), np.bool_, False),
     "iterations": ((), np.int32, 0),
     "rmse_m": ((), np.float64, np.nan),
-    "inlier_ratio": ((), np.float64, 0.0),
+    "inlier_ratio": ((), np.float64, np.nan),  # NaN: no fit (no data)
     "segment_rmse_m": ((4,), np.float64, np.nan),
 }
 
