@@ -265,3 +265,6 @@ def test_capture_pipeline_records_a_fake_kinect_into_a_session(tmp_path, raw_fra
         valid = depth > 0
         assert np.median(np.abs(depth[valid] - truth[valid])) <= 1.0
         assert rec.raw(0) == frames[0]
+        # the sensor's responses (P0 tables, parameters) are kept so the capture re-decodes
+        blobs = s.sensor_blobs
+        assert blobs and all(isinstance(v, bytes) and v for v in blobs.values())

@@ -43,6 +43,10 @@ import click
     help="Simulated source only: subject size.",
 )
 @click.option("--seed", type=int, help="Simulated source only: random seed.")
+@click.option(
+    "--raw", is_flag=True,
+    help="Kinect v2 sources: also keep the undecoded frames (re-decodable later).",
+)  # fmt: skip
 @click.pass_context
 def capture(
     ctx: click.Context,
@@ -57,6 +61,7 @@ def capture(
     level: str | None,
     body: str | None,
     seed: int | None,
+    raw: bool,
 ) -> None:
     """Stream depth frames from a source into SESSION (Ctrl-C stops cleanly)."""
     from legmocap.cli.main import _fail
@@ -78,6 +83,10 @@ def capture(
         }
     elif level or body or seed is not None:
         raise click.UsageError("--level, --body and --seed apply to the simulated source only")
+    if raw:
+        if not source.startswith("kinect2"):
+            raise click.UsageError("--raw applies to the kinect2 and kinect2-raw sources only")
+        options["raw"] = True
     quiet = ctx.obj.get("quiet", False)
     preview = preview or session.with_name(session.name + ".preview.png")
 

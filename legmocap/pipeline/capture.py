@@ -134,6 +134,10 @@ def capture_recording(
                 )
             )
             with writer as s:
+                if created:  # sensor responses (e.g. Kinect v2 P0 tables) kept for re-decoding
+                    for key, blob in src.sensor.extra.items():
+                        if isinstance(blob, bytes | bytearray):
+                            s.add_sensor_blob(key, bytes(blob))
                 stream = src.frames()
                 first = next(stream, None)  # the first frame tells whether raw bytes come
                 if first is None:
