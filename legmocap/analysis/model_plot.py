@@ -31,6 +31,21 @@ _AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
 _JOINT_CENTRES = ("RHJC", "RKJC", "RAJC")
 
 
+#: label offsets (points): lateral/medial pairs overlap in the side view, so one label goes
+#: above and one below; joint centres to the right
+_LABEL_OFFSETS = {
+    "RASI": (-6, 5), "LASI": (4, 5), "RPSI": (-6, 5), "LPSI": (4, -9),
+    "RKNE": (-6, 6), "RKNM": (4, -10), "RANK": (-6, 6), "RANM": (4, -10),
+    "RMT1": (4, -10), "RMT5": (-6, 6), "RHEE": (-8, 6),
+    "RHJC": (7, -3), "RKJC": (7, -3), "RAJC": (7, -3),
+}  # fmt: skip
+#: axis labels of the views (horizontal, vertical)
+_VIEW_LABELS = {
+    "front": ("subject's right  \u2190  (m)  \u2192  left", "superior (m), from mid-ASIS"),
+    "side (right)": ("posterior  \u2190  (m)  \u2192  anterior", "superior (m), from mid-ASIS"),
+}
+
+
 def _views() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """view -> (horizontal, vertical, toward-viewer) unit vectors in the pelvis frame."""
     x, y, z = np.eye(3)
@@ -123,14 +138,16 @@ def model_figure(model: ArticulatedModel, max_points_per_segment: int = 6000, se
             ax.annotate(
                 name,
                 (x @ h, x @ v),
-                xytext=(4, 2),
+                xytext=_LABEL_OFFSETS.get(name, (4, 2)),
+                ha="right" if _LABEL_OFFSETS.get(name, (4, 2))[0] < 0 else "left",
                 textcoords="offset points",
                 fontsize=7 if is_jc else 6,
                 fontweight="bold" if is_jc else "normal",
             )
         ax.set_title(title)
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("m")
+        ax.set_xlabel(_VIEW_LABELS[title][0])
+        ax.set_ylabel(_VIEW_LABELS[title][1])
         ax.grid(True, lw=0.3, alpha=0.5)
     handles = [
         Line2D([], [], ls="", marker="o", color=SEGMENT_COLOURS.get(s.name, "grey"), label=s.name)
@@ -146,6 +163,12 @@ def model_figure(model: ArticulatedModel, max_points_per_segment: int = 6000, se
     counts = ", ".join(f"{s.name} {len(s.points_m)}" for s in model.segments)
     subject = f"subject {model.subject_id}: " if model.subject_id else ""
     fig.suptitle(f"{subject}segmented model ({counts} points)", fontsize=10)
+    fig.supxlabel(
+        "gaps at the hip, knee and ankle: scan points near the transition planes are left "
+        "out of the model (thesis margins 5, 5 and 3 cm)",
+        fontsize=7,
+        color="0.3",
+    )
     return fig
 
 
