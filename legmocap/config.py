@@ -236,7 +236,19 @@ class TrackConfig:
         5, "consecutive failed frames before a global re-initialisation", ge=1
     )
     min_segment_inliers: int = _opt(
-        10, "a frame fails when a segment has fewer data inliers than this", ge=0
+        0, "a frame fails when a segment has fewer data inliers than this (0: off; the "
+        "pelvis has < 10 at 90 deg hip flexion, so 10 fails good frames)", ge=0
+    )
+    max_segment_rmse_m: float = _opt(
+        0.008,
+        "a frame fails when a segment's RMS residual (of its data inliers) exceeds this",
+        gt=0,
+    )
+    max_pelvis_speed_m_s: float = _opt(
+        1.5,
+        "a frame fails when its pelvis moved faster than this (plus 5 cm) since the last "
+        "good frame",
+        gt=0,
     )
 
 

@@ -6,6 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# CI machines are small and shared: no per-example deadlines, fixed derandomised runs
+settings.register_profile(
+    "legmocap", deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile("legmocap")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
