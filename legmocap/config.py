@@ -236,12 +236,15 @@ class TrackConfig:
         5, "consecutive failed frames before a global re-initialisation", ge=1
     )
     min_segment_inliers: int = _opt(
-        0, "a frame fails when a segment has fewer data inliers than this (0: off; the "
-        "pelvis has < 10 at 90 deg hip flexion, so 10 fails good frames)", ge=0
+        10,
+        "a frame fails when the thigh, shank or foot has fewer data inliers than this "
+        "(0: off); the pelvis (< 10 at 90 deg hip flexion) is checked only on recovery",
+        ge=0,
     )
     max_segment_rmse_m: float = _opt(
         0.008,
-        "a frame fails when a segment's RMS residual (of its data inliers) exceeds this",
+        "a frame fails when the thigh's, shank's or foot's RMS residual (of its data "
+        "inliers) exceeds this (default solver only)",
         gt=0,
     )
     max_pelvis_speed_m_s: float = _opt(

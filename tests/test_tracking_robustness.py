@@ -120,3 +120,29 @@ def test_deliberately_wrong_first_pose(leg):
     wrong = pose(model, (80, -30, 40), 100, 30, shift_m=(0.2, 0.1, 0.1))
     out = run(model, dense, [(i / 30, "ok") for i in range(4)], initial_q=wrong)
     assert_tracked_again(out, 4)
+
+
+def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
+    """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s, a leg
+    segment without data or fitting loosely fail; a pelvis without data passes while
+    tracking (lateral views) but not for a fit found by recovery (strict)."""
+    from legmocap.tracking.lm import FitStats, SolveResult
+
+    model, _ = leg
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    q = motion(model, 0.0)
+    tracker._good = [(0.0, q.copy())]
+    tracker._now = 1 / 30
+
+    def fit(q_fit, inliers=(20, 400, 300, 60), rmse_mm=(3, 3, 3, 3)):
+        stats = FitStats(0.003, 0.9, np.array(rmse_mm, float) / 1e3, np.array(inliers))
+        return SolveResult(q=q_fit, converged=True, iterations=5, stats=stats)
+
+    assert tracker._ok(fit(q))
+    jumped = q.copy()
+    jumped[0] += 0.19  # 5.7 m/s: the realistic kick's wrong re-initialisation
+    assert not tracker._ok(fit(jumped))
+    assert not tracker._ok(fit(q, inliers=(20, 400, 300, 0)))
+    assert not tracker._ok(fit(q, rmse_mm=(3, 10, 3, 3)))
+    assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))
+    assert not tracker._ok(fit(q, inliers=(0, 400, 300, 60)), strict=True)

@@ -6,9 +6,13 @@
   (``initialise.py``);
 * later frames start from a constant-velocity prediction of the last good frames, which is
   also the temporal prior of the fit;
-* a fit whose inlier ratio falls below ``min_inlier_ratio`` or whose RMS residual exceeds
-  ``max_rmse_m`` has collapsed: it is re-initialised around the last good pose with a wider
-  search (and by global registration after ``reinit_after_failures`` consecutive failures);
+* a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
+  ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
+  inliers or an RMS above ``max_segment_rmse_m``, whose pelvis moved faster than
+  ``max_pelvis_speed_m_s`` or points down has collapsed (a fit found by recovery must also
+  give the pelvis ``min_segment_inliers``): it is re-initialised around the last good pose
+  with a wider search (and by global registration after ``reinit_after_failures``
+  consecutive failures);
   a frame that still fails is marked ``failed`` with q NaN, never kept;
 * an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
 """
@@ -40,6 +44,8 @@ STATUSES = ("tracked", "reinitialised", "failed", "no_data")
 MIN_POINTS = 50
 #: longest gap (s) over which the constant-velocity prediction is extrapolated
 MAX_PREDICTION_GAP_S = 0.25
+#: pelvis displacement allowed on top of max_pelvis_speed_m_s x the time since the last good
+PELVIS_SLACK_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -115,6 +121,7 @@ class Tracker:
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
         self._failures = 0
         self._initialised = False
+        self._now = 0.0
 
     # -- prediction -------------------------------------------------------------------
     def predict(self, time_s: float) -> tuple[np.ndarray | None, bool]:
@@ -131,17 +138,58 @@ class Tracker:
                 return apply_increment(q1, v), True
         return q1.copy(), time_s - t1 <= MAX_PREDICTION_GAP_S
 
-    def _ok(self, res: SolveResult) -> bool:
+    def _ok(self, res: SolveResult, strict: bool = False) -> bool:
+        """Whether a fit is good. ``strict`` (a fit found by recovery, re-entering after a
+        failure) also requires the pelvis to have ``min_segment_inliers`` data inliers: the
+        recovery's wider search can fit the leg model tightly onto the other leg with the
+        pelvis in mid-air (realistic kick), which then tracks smoothly for many frames."""
         s = res.stats
+        if strict and int(s.segment_inliers[0]) < self.config.min_segment_inliers:
+            return False
         return bool(
             np.all(np.isfinite(res.q))
             and s.inlier_ratio >= self.config.min_inlier_ratio
             and s.rmse_m <= self.config.max_rmse_m
-            # a segment with (almost) no data of its own is not tracked: e.g. the leg model
-            # fitted to the other leg, its pelvis in mid-air, fits well by rmse and coverage
-            and int(np.min(s.segment_inliers)) >= self.config.min_segment_inliers
+            and self._segments_ok(s)
+            and self._plausible(res.q)
             and self._upright(res.q)
         )
+
+    def _segments_ok(self, s) -> bool:
+        """Per-segment fit: every leg segment (thigh, shank, foot) has data of its own, and
+        no segment with data fits loosely.
+
+        A leg segment with (almost) no data is not tracked (e.g. the leg model on the other
+        leg). The pelvis is exempt from the count: a lateral view sees 0-25 of its points
+        even when the fit is right (realistic flex90 and gait: 0-9 inliers on good frames),
+        and failing those frames sent good tracking into recovery. A leg lost onto the trunk
+        or the other leg fits loosely everywhere: thigh/shank/foot RMS ~9-12 mm against
+        2-7.5 mm when right (realistic kick, flex90, gait), hence ``max_segment_rmse_m``
+        on the leg segments (the pelvis's few points are noisier: 8 mm on good gait frames).
+        The Complex method (thesis baseline) leaves looser fits (10 mm on noise-free data):
+        it is held to ``max_rmse_m`` instead.
+        """
+        n = np.asarray(s.segment_inliers)[1:]
+        if int(np.min(n)) < self.config.min_segment_inliers:
+            return False
+        rms = np.asarray(s.segment_rmse_m, float)[1:]
+        limit = self.config.max_segment_rmse_m
+        if self.config.solver != "lm":
+            limit = max(limit, self.config.max_rmse_m)
+        checked = n >= max(self.config.min_segment_inliers, 1)
+        return bool(np.all(rms[checked] <= limit))
+
+    def _plausible(self, q: np.ndarray) -> bool:
+        """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
+        PELVIS_SLACK_M) since the last good frame: the global search of recovery can put
+        the leg model on the other leg with a tight fit (realistic kick: 5.6 m/s; good
+        frames <= 0.7 m/s)."""
+        if not self._good or not np.all(np.isfinite(q)):
+            return True
+        t1, q1 = self._good[-1]
+        gap = max(self._now - t1, 0.0)
+        allowed = PELVIS_SLACK_M + self.config.max_pelvis_speed_m_s * gap
+        return float(np.linalg.norm(q[:3] - q1[:3])) <= allowed
 
     def _upright(self, q: np.ndarray) -> bool:
         """False when the floor is known and the pelvis Y (superior) axis points down: a
@@ -161,6 +209,7 @@ class Tracker:
     def step(self, cloud) -> FrameFit:
         """Fit one ProcessedCloud (points_m, depth_m, foreground, time_s)."""
         time_s = float(cloud.time_s)
+        self._now = time_s
         pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
         if len(pts) < MIN_POINTS:
             return self._empty(time_s, "no_data")
@@ -177,7 +226,7 @@ class Tracker:
             if not self._ok(res):
                 status = "reinitialised"
                 res = self._recover(frame, q_pred)
-        if not self._ok(res):
+        if not self._ok(res, strict=status == "reinitialised"):
             self._failures += 1
             log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
                       res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
@@ -203,7 +252,7 @@ class Tracker:
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
                                         max_iterations=max(cfg.max_iterations, 20)))  # fmt: skip
             best = best_of(results)
-            if self._ok(best):
+            if self._ok(best, strict=True):
                 return best
         results.append(initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up))
         return best_of(results)
