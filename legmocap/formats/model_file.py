@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ import numpy as np
 from legmocap import __version__
 from legmocap.errors import FormatError
 from legmocap.formats.atomic import atomic_path
+from legmocap.formats.h5attrs import plain, to_json, utc_now
 from legmocap.models.articulated import (
     N_COORDINATES,
     SEGMENTS,
@@ -69,28 +69,6 @@ _CHAIN: dict[str, tuple[int, ...]] = {
 _STR = h5py.string_dtype()
 
 
-def _utc_now() -> str:
-    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def _to_json(data: Any) -> str:
-    return json.dumps(data, default=_json_default, sort_keys=True)
-
-
-def _plain(value: Any) -> Any:
-    return value.decode() if isinstance(value, bytes) else value
-
-
 def _config_dict(config: Any) -> dict:
     if config is None:
         return {}
@@ -112,7 +90,7 @@ def write_model_group(group: h5py.Group, model: ArticulatedModel) -> None:
     group.attrs["knee_ref_rad"] = float(model.knee_ref_rad)
     group.attrs["ankle_ref_rad"] = float(model.ankle_ref_rad)
     group.attrs["segment_names"] = np.array([s.name for s in model.segments], dtype=_STR)
-    group.attrs["provenance_json"] = _to_json(model.provenance)
+    group.attrs["provenance_json"] = to_json(model.provenance)
     for name in _CHAIN:
         group.create_dataset(name, data=np.asarray(getattr(model, name), np.float64))
     segs = group.create_group("segments")
@@ -192,7 +170,7 @@ def read_model_group(group: h5py.Group, source: str | Path = "") -> ArticulatedM
             normals = array(g, "normals").astype(np.float64).reshape(-1, 3)
             if normals.shape != points.shape:
                 raise FormatError(f"{where}: {g.name} normals and points differ in shape")
-            names = [_plain(x) for x in array(g, "landmark_names").tolist()]
+            names = [plain(x) for x in array(g, "landmark_names").tolist()]
             lm = array(g, "landmarks_m").astype(np.float64).reshape(-1, 3)
             if len(lm) != len(names):
                 raise FormatError(
@@ -200,7 +178,7 @@ def read_model_group(group: h5py.Group, source: str | Path = "") -> ArticulatedM
                 )
             pn = array(g, "cut_plane_normals").astype(np.float64).reshape(-1, 3)
             po = array(g, "cut_plane_offsets_m").astype(np.float64).reshape(-1)
-            pb = [_plain(x) for x in array(g, "cut_plane_neighbours").tolist()]
+            pb = [plain(x) for x in array(g, "cut_plane_neighbours").tolist()]
             if not len(pn) == len(po) == len(pb):
                 raise FormatError(f"{where}: {g.name} cut plane arrays differ in length")
             segments.append(
@@ -216,12 +194,12 @@ def read_model_group(group: h5py.Group, source: str | Path = "") -> ArticulatedM
                     ),
                 )
             )
-        provenance = json.loads(_plain(group.attrs.get("provenance_json", "{}")))
+        provenance = json.loads(plain(group.attrs.get("provenance_json", "{}")))
         return ArticulatedModel(
             segments=tuple(segments),
             knee_ref_rad=float(attr(group, "knee_ref_rad")),
             ankle_ref_rad=float(attr(group, "ankle_ref_rad")),
-            subject_id=str(_plain(group.attrs.get("subject_id", ""))),
+            subject_id=str(plain(group.attrs.get("subject_id", ""))),
             provenance=provenance,
             **chain,
         )
@@ -238,7 +216,7 @@ def write_model(path: str | Path, model: ArticulatedModel, config: Any = None) -
     legmocap version, the creation time and the configuration.
     """
     path = Path(path)
-    created = _utc_now()
+    created = utc_now()
     config_dict = _config_dict(config)
     provenance = {
         **model.provenance,
@@ -255,8 +233,8 @@ def write_model(path: str | Path, model: ArticulatedModel, config: Any = None) -
             f.attrs["legmocap_version"] = __version__
             f.attrs["created_utc"] = created
             f.attrs["subject_id"] = str(model.subject_id)
-            f.attrs["config_json"] = _to_json(config_dict)
-            f.attrs["provenance_json"] = _to_json(provenance)
+            f.attrs["config_json"] = to_json(config_dict)
+            f.attrs["provenance_json"] = to_json(provenance)
             write_model_group(f.create_group("model"), model)
     return path
 
@@ -276,8 +254,8 @@ def _check_root(f: h5py.File, path: Path) -> None:
     kind = f.attrs.get("legmocap_kind")
     if kind is None:
         raise FormatError(f"{path}: not a legmocap file (no legmocap_kind attribute)")
-    if _plain(kind) != "model":
-        raise FormatError(f"{path}: is a legmocap {_plain(kind)} file, not a model")
+    if plain(kind) != "model":
+        raise FormatError(f"{path}: is a legmocap {plain(kind)} file, not a model")
     try:
         version = int(f.attrs.get("format_version"))
     except (TypeError, ValueError):
@@ -304,8 +282,8 @@ def describe(path: str | Path) -> str:
     path = Path(path)
     with _open(path) as f:
         _check_root(f, path)
-        created = str(_plain(f.attrs.get("created_utc", "")))
-        version = str(_plain(f.attrs.get("legmocap_version", "")))
+        created = str(plain(f.attrs.get("created_utc", "")))
+        version = str(plain(f.attrs.get("legmocap_version", "")))
         model = read_model_group(f["model"], path)
     prov = model.provenance
     lines = [

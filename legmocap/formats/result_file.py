@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +32,7 @@ import numpy as np
 from legmocap import __version__
 from legmocap.errors import FormatError
 from legmocap.formats.atomic import atomic_path
+from legmocap.formats.h5attrs import plain, to_json, utc_now
 from legmocap.formats.model_file import read_model_group, write_model_group
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import transform_points
@@ -137,28 +137,6 @@ class Result:
     body_mass_kg: float | None = None
 
 
-def _utc_now() -> str:
-    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def _to_json(data: Any) -> str:
-    return json.dumps(data, default=_json_default, sort_keys=True)
-
-
-def _plain(v: Any) -> Any:
-    return v.decode() if isinstance(v, bytes) else v
-
-
 def _shape(spec: tuple, m: int) -> tuple:
     return tuple(m if s == "M" else s for s in spec)
 
@@ -191,16 +169,16 @@ def write_result(path: str | Path, result: Result) -> Path:
             a["legmocap_kind"] = "result"
             a["format_version"] = FORMAT_VERSION
             a["legmocap_version"] = __version__
-            a["created_utc"] = str(result.provenance.get("created_utc", _utc_now()))
+            a["created_utc"] = str(result.provenance.get("created_utc", utc_now()))
             a["subject_id"] = str(result.subject_id)
             mass = result.body_mass_kg
             a["body_mass_kg"] = float("nan") if mass is None else float(mass)
-            a["config_json"] = _to_json(result.config)
-            a["provenance_json"] = _to_json(result.provenance)
-            a["status_codes_json"] = _to_json(STATUS_CODES)
+            a["config_json"] = to_json(result.config)
+            a["provenance_json"] = to_json(result.provenance)
+            a["status_codes_json"] = to_json(STATUS_CODES)
             write_model_group(f.create_group("model"), result.model)
             cam = f.create_group("camera")
-            cam.attrs["intrinsics_json"] = _to_json(result.intrinsics.to_dict())
+            cam.attrs["intrinsics_json"] = to_json(result.intrinsics.to_dict())
             cam.create_dataset("floor_plane", data=np.asarray(result.floor_plane, np.float64))
             trials = f.create_group("trials")
             for name, trial in result.trials.items():
@@ -226,7 +204,7 @@ def _open(path: Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError:
         raise FormatError(f"{path}: not an HDF5 file (expected a legmocap result .h5)") from None
-    kind = _plain(f.attrs.get("legmocap_kind"))
+    kind = plain(f.attrs.get("legmocap_kind"))
     try:
         if kind is None:
             raise FormatError(f"{path}: not a legmocap file (no legmocap_kind attribute)")
@@ -257,7 +235,7 @@ def _read_trial(g: h5py.Group, path: Path) -> TrialResult:
         if key not in g or not isinstance(g[key], h5py.Dataset):
             raise FormatError(f"{path}: missing dataset {g.name}/{key}")
         values[key] = g[key][()]
-    names = tuple(_plain(n) for n in values.pop("marker_names").tolist())
+    names = tuple(plain(n) for n in values.pop("marker_names").tolist())
     trial = TrialResult(
         name=name,
         marker_names=names,
@@ -283,7 +261,7 @@ def read_result(path: str | Path) -> Result:
             a = f.attrs
             model = read_model_group(f["model"], path)
             intr = CameraIntrinsics.from_dict(
-                json.loads(_plain(f["camera"].attrs["intrinsics_json"]))
+                json.loads(plain(f["camera"].attrs["intrinsics_json"]))
             )
             floor = np.asarray(f["camera"]["floor_plane"][()], np.float64)
             trials = {name: _read_trial(g, path) for name, g in f["trials"].items()}
@@ -293,9 +271,9 @@ def read_result(path: str | Path) -> Result:
                 intrinsics=intr,
                 floor_plane=floor,
                 trials=trials,
-                config=json.loads(_plain(a.get("config_json", "{}"))),
-                provenance=json.loads(_plain(a.get("provenance_json", "{}"))),
-                subject_id=str(_plain(a.get("subject_id", ""))),
+                config=json.loads(plain(a.get("config_json", "{}"))),
+                provenance=json.loads(plain(a.get("provenance_json", "{}"))),
+                subject_id=str(plain(a.get("subject_id", ""))),
                 body_mass_kg=mass if math.isfinite(mass) else None,
             )
         except FormatError:
