@@ -31,7 +31,7 @@ import numpy as np
 from legmocap import __version__
 from legmocap.errors import FormatError
 from legmocap.formats.atomic import atomic_path
-from legmocap.formats.h5attrs import plain, to_json, utc_now
+from legmocap.formats.h5attrs import open_checked, plain, to_json, utc_now
 from legmocap.models.articulated import (
     N_COORDINATES,
     SEGMENTS,
@@ -240,40 +240,13 @@ def write_model(path: str | Path, model: ArticulatedModel, config: Any = None) -
 
 
 def _open(path: Path) -> h5py.File:
-    if not path.exists():
-        raise FormatError(f"{path}: file not found")
-    if path.is_dir():
-        raise FormatError(f"{path}: is a folder, not a model file")
-    try:
-        return h5py.File(path, "r")
-    except OSError:
-        raise FormatError(f"{path}: not an HDF5 file (expected a legmocap model .h5)") from None
-
-
-def _check_root(f: h5py.File, path: Path) -> None:
-    kind = f.attrs.get("legmocap_kind")
-    if kind is None:
-        raise FormatError(f"{path}: not a legmocap file (no legmocap_kind attribute)")
-    if plain(kind) != "model":
-        raise FormatError(f"{path}: is a legmocap {plain(kind)} file, not a model")
-    try:
-        version = int(f.attrs.get("format_version"))
-    except (TypeError, ValueError):
-        raise FormatError(f"{path}: missing or malformed format_version") from None
-    if version not in SUPPORTED_VERSIONS:
-        raise FormatError(
-            f"{path}: unknown model format version {version} (this legmocap {__version__} "
-            f"reads {', '.join(map(str, SUPPORTED_VERSIONS))})"
-        )
-    if "model" not in f or not isinstance(f["model"], h5py.Group):
-        raise FormatError(f"{path}: missing group /model")
+    return open_checked(path, "model", SUPPORTED_VERSIONS, ("model",))
 
 
 def read_model(path: str | Path) -> ArticulatedModel:
     """The model of a model file (validated)."""
     path = Path(path)
     with _open(path) as f:
-        _check_root(f, path)
         return read_model_group(f["model"], path)
 
 
@@ -281,7 +254,6 @@ def describe(path: str | Path) -> str:
     """A human-readable summary of a model file (several lines)."""
     path = Path(path)
     with _open(path) as f:
-        _check_root(f, path)
         created = str(plain(f.attrs.get("created_utc", "")))
         version = str(plain(f.attrs.get("legmocap_version", "")))
         model = read_model_group(f["model"], path)

@@ -32,7 +32,7 @@ import numpy as np
 from legmocap import __version__
 from legmocap.errors import FormatError
 from legmocap.formats.atomic import atomic_path
-from legmocap.formats.h5attrs import plain, to_json, utc_now
+from legmocap.formats.h5attrs import open_checked, plain, to_json, utc_now
 from legmocap.formats.model_file import read_model_group, write_model_group
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import transform_points
@@ -196,36 +196,7 @@ def write_result(path: str | Path, result: Result) -> Path:
 
 
 def _open(path: Path) -> h5py.File:
-    if not path.exists():
-        raise FormatError(f"{path}: file not found")
-    if path.is_dir():
-        raise FormatError(f"{path}: is a folder, not a result file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise FormatError(f"{path}: not an HDF5 file (expected a legmocap result .h5)") from None
-    kind = plain(f.attrs.get("legmocap_kind"))
-    try:
-        if kind is None:
-            raise FormatError(f"{path}: not a legmocap file (no legmocap_kind attribute)")
-        if kind != "result":
-            raise FormatError(f"{path}: is a legmocap {kind} file, not a result")
-        try:
-            version = int(f.attrs.get("format_version"))
-        except (TypeError, ValueError):
-            raise FormatError(f"{path}: missing or malformed format_version") from None
-        if version not in SUPPORTED_VERSIONS:
-            raise FormatError(
-                f"{path}: unknown result format version {version} (this legmocap "
-                f"{__version__} reads {', '.join(map(str, SUPPORTED_VERSIONS))})"
-            )
-        for group in ("model", "camera", "trials"):
-            if group not in f or not isinstance(f[group], h5py.Group):
-                raise FormatError(f"{path}: missing group /{group}")
-    except FormatError:
-        f.close()
-        raise
-    return f
+    return open_checked(path, "result", SUPPORTED_VERSIONS, ("model", "camera", "trials"))
 
 
 def _read_trial(g: h5py.Group, path: Path) -> TrialResult:
