@@ -54,6 +54,9 @@ MODEL_CONFIG = ModelConfig(max_landmark_distance_m=0.04)
 #: a tracked frame whose landmarks are off by more than this (RMS, mm) is wrong
 WRONG_MM = 30.0
 TARGETS = {"clean_rms": 1.0, "real_sd": 2.0, "real_rms": 3.0, "lm_mm": 10.0, "tracked": 0.99}
+#: frame rate per level: the realistic level records at the Kinect's 15 Hz (low light mode,
+#: the shared sample's rate), twice the motion between frames
+LEVEL_FPS = {"clean": 30.0, "realistic": 15.0}
 
 
 @dataclasses.dataclass
@@ -91,10 +94,14 @@ class SimulatedCase:
     fps: float
 
 
-def simulate_case(motion: str, size: str, level: str, *, fps: float = 30.0,
+def simulate_case(motion: str, size: str, level: str, *, fps: float | None = None,
                   duration_s: float | None = None, seed: int = 0,
                   overrides: dict | None = None) -> SimulatedCase:  # fmt: skip
-    """Simulate the scan and trial, build the model and process every frame (E1)."""
+    """Simulate the scan and trial, build the model and process every frame (E1).
+
+    fps : frame rate (default: the level's, ``LEVEL_FPS``).
+    """
+    fps = LEVEL_FPS.get(level, 30.0) if fps is None else fps
     effects = effects_preset(level, **(overrides or {}))
     body = build_body(size)
     scan = simulate_scan(body, effects, seed=seed)
@@ -127,7 +134,10 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
     import pickle
     from pathlib import Path
 
-    key = f"{motion}-{size}-{level}-{kw.get('duration_s')}-" + "-".join(kw.get("overrides") or {})
+    fps = kw.get("fps") or LEVEL_FPS.get(level, 30.0)
+    key = f"{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-" + "-".join(
+        kw.get("overrides") or {}
+    )
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
         return SimulatedCase(**pickle.loads(path.read_bytes()))

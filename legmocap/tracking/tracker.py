@@ -30,6 +30,7 @@ from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.models.articulated import N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import apply_increment, increment_between
+from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import model_index
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
 from legmocap.tracking.lm import SolveResult, solve_lm
@@ -245,12 +246,28 @@ class Tracker:
         return self._fit(res, status, time_s, keep_q=True)
 
     def _recover(self, frame, q_pred) -> SolveResult:
+        """The wider search of a failed frame: the articulated grid search around the
+        prediction (``chain_search.py``: a fast swing), then perturbations of the last good
+        pose, then the global registration (always after ``reinit_after_failures``)."""
         cfg = self.config
+        iters = max(cfg.max_iterations, 20)
         results = []
+        if self._good:
+            q_last = self._good[-1][1]
+            starts = []
+            for q_ref in [q_last] if q_pred is None else [q_pred, q_last]:
+                starts += chain_hypotheses(self.model, self.index, frame, self.intrinsics, q_ref,
+                                           n_keep=3)  # fmt: skip
+            for q in starts:  # the pelvis is held to its prediction (few points of its own)
+                results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
+                                        q_pred, max_iterations=iters))  # fmt: skip
+            good = [r for r in results if self._ok(r, strict=True)]
+            if good:
+                return best_of(good)
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
-                                        max_iterations=max(cfg.max_iterations, 20)))  # fmt: skip
+                                        max_iterations=iters))  # fmt: skip
             best = best_of(results)
             if self._ok(best, strict=True):
                 return best
