@@ -1,11 +1,11 @@
 """Tracking accuracy on simulated trials against the simulator's ground truth.
 
 Runs the simulated cases (thesis movement flex90, abduction, rotation, fast kick, gait-like
-stepping; two body sizes) at the ``clean`` level (Kinect noise only) and the ``realistic``
-level (every effect on), and prints per angle: RMS, mean difference, SD of difference, peak
-difference, Pearson r (degrees, raw per-frame angles of the tracked q), the landmark RMSE in
-mm and the fraction of frames tracked. ``--effects`` adds one line per realism effect
-(switched on alone on one case) saying what it costs.
+stepping; two body sizes) at the ``clean`` level (Kinect noise only, 30 Hz) and the
+``realistic`` level (every effect on, 15 Hz), and prints per angle: RMS, mean difference, SD of
+difference, peak difference, Pearson r (degrees, raw per-frame angles of the tracked q), the
+landmark RMSE in mm and the fraction of frames tracked. ``--effects`` adds one line per
+realism effect (switched on alone on one case) saying what it costs.
 
 The chain is the real one: ``simulate_scan`` -> ``build_model`` (D) -> ``TrialSimulator`` (B)
 -> ``FrameProcessor`` (E1) -> ``Tracker`` (E2). Angles are computed from the tracked
