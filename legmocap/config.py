@@ -177,7 +177,9 @@ class TrackConfig:
         "lm", "lm (articulated Levenberg-Marquardt) or complex (thesis)", choices=("lm", "complex")
     )
     max_iterations: int = _opt(30, "solver iterations per frame", ge=1)
-    convergence_step: float = _opt(1e-4, "stop when the update is smaller than this", gt=0)
+    convergence_step: float = _opt(
+        3e-4, "stop when the update is smaller than this (m, or 10 x rad)", gt=0
+    )
     max_correspondence_m: float = _opt(0.05, "farthest closest point that counts", gt=0)
     robust_kernel: str = _opt(
         "huber", "robust kernel of the residuals", choices=("none", "huber", "cauchy", "tukey")
