@@ -371,6 +371,7 @@ def _outlier_input(fp, depth) -> tuple[np.ndarray, np.ndarray]:
     _, _, points = _depth_to_points(
         np.ascontiguousarray(depth).ravel(), np.float32(1.0 / fp.intrinsics.depth_scale),
         np.float32(c.min_depth_m), np.float32(c.max_depth_m), fp._threshold, fp._rx, fp._ry,
+        np.float32(c.depth_offset_m),
     )  # fmt: skip
     points = points[floor_keep_mask(points, fp._floor, c.floor_margin_m)]
     tau = outlier_thresholds(

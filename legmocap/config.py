@@ -128,6 +128,13 @@ class PreprocessConfig:
     )
     min_depth_m: float = _opt(0.5, "nearest depth kept", ge=0)
     max_depth_m: float = _opt(4.5, "farthest depth kept", gt=0)
+    depth_offset_m: float = _opt(
+        0.0,
+        "the sensor's systematic depth error, subtracted from every reading (Kinect v2: "
+        "1-3 cm too far; measure it with `legmocap calibrate-depth`)",
+        ge=-0.1,
+        le=0.1,
+    )
     floor_margin_m: float = _opt(0.01, "points this close above the floor plane are removed", ge=0)
     outlier_neighbours: int = _opt(150, "k of the statistical outlier removal (thesis: 150)", ge=1)
     outlier_mean_distance_m: float = _opt(

@@ -18,6 +18,7 @@ from legmocap.errors import LegmocapError
 
 #: command name -> "module:attribute" of its click command
 COMMANDS: dict[str, str] = {
+    "calibrate-depth": "legmocap.cli.calibrate_cmd:calibrate_depth_cmd",
     "config": "legmocap.cli.config_cmd:config",
     "simulate": "legmocap.cli.simulate_cmd:simulate",
     "capture": "legmocap.cli.capture_cmd:capture",

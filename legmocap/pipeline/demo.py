@@ -7,6 +7,7 @@ CLI prints under the step. :func:`run_demo` times every step (wall and CPU secon
 Output folder layout::
 
     OUT/simulated/        session.h5, scan.ply + scan.pp, truth/<trial>.npz, simulation.json
+    OUT/depth.toml        the configuration with the sensor's depth offset (calibrate-depth)
     OUT/model.h5          the subject's articulated model, built from the scan
     OUT/model.png         its picture (front and side)
     OUT/result.h5         the tracked trial
@@ -18,6 +19,7 @@ Output folder layout::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -302,6 +304,25 @@ def step_simulate(state: DemoState) -> list[Path]:
     return [p for p in (out.session, out.scan_ply, out.scan_pp, state.files["truth"]) if p]
 
 
+def step_calibrate_depth(state: DemoState) -> list[Path]:
+    """Measure the sensor's depth offset from the background's wall (as ``legmocap
+    calibrate-depth``), with the wall distance a lab would measure (the simulator's, to the
+    millimetre); tracking then uses it."""
+    from legmocap.pipeline.calibrate import calibrate_depth
+
+    meta = json.loads((state.out_dir / "simulated" / "simulation.json").read_text())
+    distance_m = round(float(meta["wall_distance_m"]), 3)
+    path = state.out_dir / "depth.toml"
+    cal, config = calibrate_depth(state.files["session"], distance_m, path)
+    state.config = dataclasses.replace(state.config, preprocess=config.preprocess)
+    state.files["depth_config"] = path
+    state.lines.append(
+        f"wall {distance_m:.3f} m away reads {cal.fitted_distance_m:.4f} m: depth offset "
+        f"{cal.offset_m * 1e3:+.1f} mm, corrected from here on"
+    )
+    return [path]
+
+
 def step_build_model(state: DemoState) -> list[Path]:
     """Build the articulated model from the simulated scan and its landmarks."""
     from legmocap.formats.model_file import read_model
@@ -427,6 +448,7 @@ def step_report(state: DemoState) -> list[Path]:
 #: the demo's steps, in order
 STEPS: list[DemoStep] = [
     DemoStep("simulate a session, scan and truth", step_simulate),
+    DemoStep("calibrate the sensor's depth offset", step_calibrate_depth),
     DemoStep("build the model from the scan", step_build_model),
     DemoStep("picture the model", step_model_picture),
     DemoStep("track the trial", step_track),

@@ -179,6 +179,7 @@ def simulate_session(
                 "body": dataclasses.asdict(body.size),
                 "trials": names,
                 "camera": "T_lab_camera in truth/<trial>.npz; subject faces image +x",
+                "wall_distance_m": background.wall_distance_m,
             },
             indent=2,
             default=str,

@@ -3,6 +3,8 @@
 Steps (every parameter from :class:`legmocap.config.PreprocessConfig`):
 
 1. depth -> metres; pixels with no reading or outside ``[min_depth_m, max_depth_m]`` drop;
+   every reading is corrected by the sensor's systematic error ``depth_offset_m`` (the
+   range and background tests use the readings as delivered);
 2. background subtraction (:mod:`.background`): keep pixels nearer than the background
    threshold;
 3. depth -> points with the intrinsics' precomputed undistorted rays (``z * [rx, ry, 1]``);
@@ -41,16 +43,18 @@ _log = logging.getLogger(__name__)
 
 
 @numba.njit(cache=True)
-def _depth_to_points(depth, scale, zmin, zmax, threshold, rx, ry):  # pragma: no cover - jitted
+def _depth_to_points(depth, scale, zmin, zmax, threshold, rx, ry, offset):  # pragma: no cover
     # one pass over the pixels: depth in metres (float32, as numpy computes it), the pixels
-    # in range and nearer than the background threshold, and their points z * [rx, ry, 1]
+    # in range and nearer than the background threshold (both tests on the readings as
+    # delivered), and their points z * [rx, ry, 1] with z = reading - offset (the sensor's
+    # systematic depth error); depth_m is corrected too where there is a reading
     n = depth.shape[0]
     depth_m = np.empty(n, np.float32)
     idx = np.empty(n, np.int64)
     m = 0
     for j in range(n):
         zf = np.float32(depth[j]) * scale
-        depth_m[j] = zf
+        depth_m[j] = zf - offset if zf > 0 else zf
         if zf >= zmin and zf <= zmax and zf > 0 and zf < threshold[j]:
             idx[m] = j
             m += 1
@@ -108,7 +112,7 @@ class FrameProcessor:
         if background_depth is not None:
             zmin = background_min_depth(background_depth, intrinsics.depth_scale).ravel()
             ok = np.isfinite(zmin) & (zmin >= c.min_depth_m) & (zmin <= c.max_depth_m)
-            z = zmin[ok].astype(float)
+            z = zmin[ok].astype(float) - c.depth_offset_m
             pts = np.column_stack([self._rx[ok] * z, self._ry[ok] * z, z])
             plane = fit_floor_plane(
                 pts,
@@ -143,6 +147,7 @@ class FrameProcessor:
             self._threshold,
             self._rx,
             self._ry,
+            np.float32(c.depth_offset_m),
         )
         depth_m = flat_m.reshape(self.shape)
         if np.isfinite(self._floor[0]) and len(points):

@@ -124,6 +124,14 @@ class TrialSimulator:
     def sensor(self) -> SensorInfo:
         return simulated_sensor(self.intrinsics)
 
+    @property
+    def wall_distance_m(self) -> float | None:
+        """Perpendicular distance (m) from the camera to the room's wall, which a lab would
+        measure for ``legmocap calibrate-depth``; None without a wall."""
+        if not self.room.wall:
+            return None
+        return float(abs(self.T_body_camera[2, 3] - self.room.wall_z_m))
+
     def __len__(self) -> int:
         return len(self.times_s)
 
