@@ -4,15 +4,16 @@ Runs the simulated cases (thesis movement flex90, abduction, rotation, fast kick
 stepping; two body sizes) at the ``clean`` level (Kinect noise only, 30 Hz) and the
 ``realistic`` level (every effect on, 15 Hz), and prints per angle: RMS, mean difference, SD of
 difference, peak difference, Pearson r (degrees, raw per-frame angles of the tracked q), the
-landmark RMSE in mm and the fraction of frames tracked. ``--effects`` adds one line per
-realism effect (switched on alone on one case) saying what it costs.
+landmark RMSE in mm and the fraction of frames tracked. ``--effects`` adds one line per realism
+effect (switched on alone on one case) saying what it costs.
 
-The chain is the real one: ``simulate_scan`` -> ``build_model`` (D) -> ``TrialSimulator`` (B)
--> ``FrameProcessor`` (E1) -> ``Tracker`` (E2). Angles are computed from the tracked
-landmarks and joint centres with ``legmocap.kinematics.angles`` exactly as the result file
-does (truth: camera frame, as the simulator writes it); dropped frames (absent from the
-recording) are not scored; the all-zero frame must be
-marked ``no_data``.
+Where the sensor's depth offset is simulated, the lab's calibration is too: ``calibrate-depth``
+on the background's wall at its distance rounded to the millimetre (the distance-dependent
+wiggle, ~2 mm, stays). The chain is the real one: ``simulate_scan`` -> ``build_model`` (D) ->
+``TrialSimulator`` (B) -> ``FrameProcessor`` (E1) -> ``Tracker`` (E2). Angles are computed from
+the tracked landmarks and joint centres with ``legmocap.kinematics.angles`` exactly as the
+result file does (truth: camera frame, as the simulator writes it); dropped frames (absent from
+the recording) are not scored; the all-zero frame must be marked ``no_data``.
 
 Usage::
 
@@ -35,6 +36,7 @@ from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import forward_kinematics, marker_positions
 from legmocap.models.build import build_model
+from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
 from legmocap.simulate.body import build_body
 from legmocap.simulate.effects import effects_preset
@@ -110,7 +112,11 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
     sim = TrialSimulator(body, motion, fps=fps, duration_s=duration_s, effects=effects, seed=seed)
     bg = TrialSimulator(body, None, fps=fps, effects=effects, seed=seed + 1)
     background = np.stack([bg.render(i) for i in range(len(bg))])
-    proc = FrameProcessor(sim.intrinsics, background, PreprocessConfig())
+    preprocess = PreprocessConfig()
+    if effects.depth_offset:  # the lab calibrates its sensor (wall distance to the mm)
+        cal = depth_offset_from_wall(background, sim.intrinsics, round(bg.wall_distance_m, 3))
+        preprocess = dataclasses.replace(preprocess, depth_offset_m=cal.offset_m)
+    proc = FrameProcessor(sim.intrinsics, background, preprocess)
     dropped = set(int(i) for i in sim.dropped)
     clouds = []
     t_proc = 0.0
