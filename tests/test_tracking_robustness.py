@@ -125,7 +125,8 @@ def test_deliberately_wrong_first_pose(leg):
 def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s, a leg
     segment without data or fitting loosely fail; a pelvis without data passes while
-    tracking (lateral views) but not for a fit found by recovery (strict)."""
+    tracking (lateral views) but not for a fit of the global registration (pelvis_count);
+    a recovered fit (strict) must be about as tight as the recent good frames."""
     from legmocap.tracking.lm import FitStats, SolveResult
 
     model, _ = leg
@@ -145,4 +146,15 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     assert not tracker._ok(fit(q, inliers=(20, 400, 300, 0)))
     assert not tracker._ok(fit(q, rmse_mm=(3, 10, 3, 3)))
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))
-    assert not tracker._ok(fit(q, inliers=(0, 400, 300, 60)), strict=True)
+    assert not tracker._ok(fit(q, inliers=(0, 400, 300, 60)), pelvis_count=True)
+    assert tracker._ok(fit(q, inliers=(0, 400, 300, 60)), strict=True)
+    tracker._quality = [(0.0027, 0.86)] * 10  # the recent good frames
+
+    def loose(rmse_m, coverage):
+        stats = FitStats(rmse_m, coverage, np.full(4, 0.003), np.array([20, 400, 300, 60]))
+        return SolveResult(q=q, converged=True, iterations=5, stats=stats)
+
+    assert tracker._ok(loose(0.0045, 0.72), strict=True)
+    assert not tracker._ok(loose(0.0053, 0.80), strict=True)  # the leg on the standing leg
+    assert not tracker._ok(loose(0.0030, 0.59), strict=True)
+    assert tracker._ok(loose(0.0053, 0.59))  # while tracking, the absolute limits only

@@ -47,6 +47,14 @@ MIN_POINTS = 50
 MAX_PREDICTION_GAP_S = 0.25
 #: pelvis displacement allowed on top of max_pelvis_speed_m_s x the time since the last good
 PELVIS_SLACK_M = 0.05
+#: a recovered fit must be as tight as the recent good frames (their median over the last
+#: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
+#: coverage >= theirs - COVERAGE_DROP
+QUALITY_FRAMES = 15
+QUALITY_MIN = 5
+RMSE_FACTOR = 1.5
+RMSE_SLACK_M = 0.0005
+COVERAGE_DROP = 0.15
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,7 @@ class Tracker:
         )
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
+        self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
         self._failures = 0
         self._initialised = False
         self._now = 0.0
@@ -139,13 +148,24 @@ class Tracker:
                 return apply_increment(q1, v), True
         return q1.copy(), time_s - t1 <= MAX_PREDICTION_GAP_S
 
-    def _ok(self, res: SolveResult, strict: bool = False) -> bool:
-        """Whether a fit is good. ``strict`` (a fit found by recovery, re-entering after a
-        failure) also requires the pelvis to have ``min_segment_inliers`` data inliers: the
-        recovery's wider search can fit the leg model tightly onto the other leg with the
-        pelvis in mid-air (realistic kick), which then tracks smoothly for many frames."""
+    def _ok(self, res: SolveResult, strict: bool = False, pelvis_count: bool = False) -> bool:
+        """Whether a fit is good.
+
+        ``strict`` (a fit found by recovery, re-entering after a failure) also requires a fit
+        as tight as this trial's recent good frames (:meth:`_like_recent`): the wider
+        search finds postures that explain part of the data loosely, e.g. the leg model
+        hanging onto the standing leg while the kicking leg is up (realistic kick: RMS 5.3 mm,
+        coverage 0.59 against 2.7 mm and 0.85 on the good frames around it). ``pelvis_count``
+        (a fit of the global registration) also requires the pelvis to have
+        ``min_segment_inliers`` data inliers: the global search can fit the leg model tightly
+        onto the other leg with the pelvis in mid-air, which then tracks smoothly for many
+        frames. Fits of the grid search and the perturbations start from the predicted
+        pelvis and keep its temporal prior, so they are not held to the count (the pelvis
+        shows no points at all behind a thigh flexed by 60 deg)."""
         s = res.stats
-        if strict and int(s.segment_inliers[0]) < self.config.min_segment_inliers:
+        if pelvis_count and int(s.segment_inliers[0]) < self.config.min_segment_inliers:
+            return False
+        if strict and not self._like_recent(s):
             return False
         return bool(
             np.all(np.isfinite(res.q))
@@ -154,6 +174,18 @@ class Tracker:
             and self._segments_ok(s)
             and self._plausible(res.q)
             and self._upright(res.q)
+        )
+
+    def _like_recent(self, s) -> bool:
+        """A fit about as tight as the median of the last good frames (once there are
+        QUALITY_MIN of them): RMS at most RMSE_FACTOR x theirs plus RMSE_SLACK_M, coverage at
+        least theirs minus COVERAGE_DROP."""
+        if len(self._quality) < QUALITY_MIN:
+            return True
+        rmse, cover = np.median(np.array(self._quality), axis=0)
+        return bool(
+            s.rmse_m <= RMSE_FACTOR * rmse + RMSE_SLACK_M
+            and s.inlier_ratio >= cover - COVERAGE_DROP
         )
 
     def _segments_ok(self, s) -> bool:
@@ -216,6 +248,7 @@ class Tracker:
             return self._empty(time_s, "no_data")
         frame = frame_data(cloud, self.config, self._rng)
         status = "tracked"
+        from_global = False
         if not self._good:  # first frame, or nothing good yet: global registration
             initial = None if self._initialised else self.initial_q
             res = initialise(self.model, self.index, frame, self.config, self.intrinsics, initial,
@@ -226,8 +259,8 @@ class Tracker:
             res = self._solve(frame, q_pred, q_pred if use_prior else None)
             if not self._ok(res):
                 status = "reinitialised"
-                res = self._recover(frame, q_pred)
-        if not self._ok(res, strict=status == "reinitialised"):
+                res, from_global = self._recover(frame, q_pred)
+        if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
             self._failures += 1
             log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
                       res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
@@ -243,12 +276,17 @@ class Tracker:
                 stats=res.stats,
             )
         self._good = (self._good + [(time_s, res.q.copy())])[-3:]
+        if status == "tracked":
+            self._quality = (self._quality + [(res.stats.rmse_m, res.stats.inlier_ratio)])[
+                -QUALITY_FRAMES:
+            ]
         return self._fit(res, status, time_s, keep_q=True)
 
-    def _recover(self, frame, q_pred) -> SolveResult:
+    def _recover(self, frame, q_pred) -> tuple[SolveResult, bool]:
         """The wider search of a failed frame: the articulated grid search around the
         prediction (``chain_search.py``: a fast swing), then perturbations of the last good
-        pose, then the global registration (always after ``reinit_after_failures``)."""
+        pose, then the global registration (always after ``reinit_after_failures``).
+        Returns the best fit and whether it came from the global registration."""
         cfg = self.config
         iters = max(cfg.max_iterations, 20)
         results = []
@@ -263,16 +301,16 @@ class Tracker:
                                         q_pred, max_iterations=iters))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
-                return best_of(good)
+                return best_of(good), False
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
                                         max_iterations=iters))  # fmt: skip
-            best = best_of(results)
-            if self._ok(best, strict=True):
-                return best
-        results.append(initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up))
-        return best_of(results)
+            good = [r for r in results if self._ok(r, strict=True)]
+            if good:
+                return best_of(good), False
+        res = initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up)
+        return res, True
 
     def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool) -> FrameFit:
         s = res.stats
