@@ -173,7 +173,8 @@ def sanity_lines(run: SampleRun) -> list[str]:
 
     from legmocap.formats.result_file import read_result
 
-    truth = np.load(sample_paths(run.shared)["truth"])
+    with np.load(sample_paths(run.shared)["truth"]) as z:
+        truth = {k: z[k] for k in z.files}
     trial = read_result(run.result).trials[TRIAL]
     names = [str(n) for n in truth["names"]] + [str(n) for n in truth["jc_names"]]
     ref = np.concatenate([truth["landmarks"], truth["joint_centres"]], axis=1)

@@ -187,7 +187,8 @@ def test_trc_and_angles_csv_score_against_the_shared_truth(shared, tmp_path):
     import subprocess
     import sys
 
-    truth = np.load(shared / "data/truth/sample.npz")
+    with np.load(shared / "data/truth/sample.npz") as z:
+        truth = {k: z[k] for k in z.files}
     names = [str(n) for n in truth["names"]] + [str(n) for n in truth["jc_names"]]
     xyz = np.concatenate([truth["landmarks"], truth["joint_centres"]], axis=1)
     keep = np.ones(len(truth["times"]), bool)

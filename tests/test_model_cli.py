@@ -67,7 +67,8 @@ def test_build_on_the_shared_sample(sample_model, shared):
 
 
 def test_sample_joint_centres_against_the_truth(sample_model, shared):
-    truth = np.load(shared / "data" / "truth" / "sample.npz")
+    with np.load(shared / "data" / "truth" / "sample.npz") as z:
+        truth = {k: z[k] for k in z.files}
     model = read_model(sample_model)
     # the sample's first recorded frame is not the scan pose: compare segment lengths
     jc = truth["joint_centres"][0]

@@ -71,10 +71,16 @@ def run(shared: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
         "trc": trc,
         "csv": csv,
         "result": read_result(r),
-        "truth": np.load(truth),
+        "truth": _load_npz(truth),
         "score": json.loads(score.stdout.strip().splitlines()[-1]),
         "sample": sample,
     }
+
+
+def _load_npz(path) -> dict:
+    """Every array of an .npz, the file closed (an open NpzFile warns when collected)."""
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
 
 
 def test_the_intrinsics_and_distortion_are_read_as_written(run: dict) -> None:
