@@ -197,7 +197,15 @@ class TrackConfig:
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
     pelvis_prior_weight: float = _opt(
-        0.5, "pull of the pelvis orientation toward its prediction", ge=0
+        0.1, "pull of the pelvis list and yaw (about its X, Y axes) toward its prediction", ge=0
+    )
+    pelvis_tilt_prior_weight: float = _opt(
+        0.02,
+        "pull of the pelvis tilt (about its medio-lateral Z axis) toward its prediction",
+        ge=0,
+    )
+    pelvis_anchor_weight: float = _opt(
+        0.2, "pull of the pelvis yaw (about its superior axis) toward the trial's first pose", ge=0
     )
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
@@ -218,6 +226,9 @@ class TrackConfig:
     complex_reflection: float = _opt(1.3, "Complex method reflection coefficient", gt=1)
     complex_max_evaluations: int = _opt(3000, "Complex method objective evaluations", ge=10)
     max_data_points: int = _opt(3000, "data points per frame used by the solver (subsample)", ge=50)
+    init_data_points: int = _opt(
+        20000, "data points of the first frame's fit (subsample; it anchors the pelvis yaw)", ge=50
+    )
     closest_points: str = _opt(
         "grid",
         "per-segment closest points: grid (DART-style field) or kdtree",

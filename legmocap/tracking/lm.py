@@ -95,13 +95,15 @@ def solve_lm(
     max_iterations: int | None = None,
     use_model_to_data: bool = True,
     pose_prior: tuple[np.ndarray, np.ndarray] | None = None,
+    q_anchor: np.ndarray | None = None,
 ) -> SolveResult:
     """Fit q to one frame starting from q0.
 
     free : (11,) bool coordinates that may move (default all); q_pred : the temporal prior's
     prediction (None: no prior); pose_prior : (q_ref (11,), weights (11,)) a pull of single
     coordinates toward q_ref (weights relative to the data term, rotations through the
-    priors' lever arm). Returns the fit and its statistics at the last evaluation.
+    priors' lever arm); q_anchor : the trial's first pose, anchor of the pelvis yaw
+    (``pelvis_anchor_weight``). Returns the fit and its statistics at the last evaluation.
     """
     q = np.array(q0, float)
     free = np.ones(11, bool) if free is None else np.asarray(free, bool)
@@ -126,7 +128,7 @@ def solve_lm(
         coverage = n_expl / n_test if n_test >= 20 else stats.inlier_ratio
         stats = FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
                          rms)  # fmt: skip
-        Ap, rp, wp = prior_rows(q, q_pred, config, scale)
+        Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor)
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])
             g += Ap.T @ (wp * rp)

@@ -26,6 +26,7 @@ from scipy import ndimage
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.tracking.chain import ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import FIRST_SEGMENT, accumulate_rows, correspond_all
@@ -303,11 +304,26 @@ def model_to_data(
 
 
 def prior_rows(
-    q: np.ndarray, q_pred: np.ndarray | None, config: TrackConfig, scale: float
+    q: np.ndarray,
+    q_pred: np.ndarray | None,
+    config: TrackConfig,
+    scale: float,
+    q_anchor: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Temporal prior (toward q_pred) and soft joint limits, weights relative to ``scale``."""
+    """Temporal prior (toward q_pred), the pelvis-yaw anchor (toward q_anchor) and soft joint
+    limits, weights relative to ``scale``."""
     lever = np.array([1.0, 1, 1] + [LEVER_M] * 8)
     rows_A, rows_r, rows_w = [], [], []
+    if q_anchor is not None and config.pelvis_anchor_weight > 0:
+        # the pelvis yaw (about its superior Y axis) is not observed from a lateral view:
+        # without an anchor it creeps (static trial: 1.2 deg in 2 s)
+        Rp_t = rotvec_to_matrix(q[3:6]).T
+        e_local = Rp_t @ increment_between(q_anchor, q)[3:6]
+        A = np.zeros((1, 11))
+        A[0, 3:6] = LEVER_M * Rp_t[1]
+        rows_A.append(A)
+        rows_r.append(np.array([LEVER_M * e_local[1]]))
+        rows_w.append(np.array([config.pelvis_anchor_weight * scale]))
     if q_pred is not None and (config.temporal_prior_weight > 0 or config.pelvis_prior_weight > 0):
         e = increment_between(q_pred, q)
         w = np.full(11, config.temporal_prior_weight * scale)
@@ -315,8 +331,15 @@ def prior_rows(
         # seen, most of its near side is cut off at the hip): its orientation leans harder
         # on the prediction
         w[3:6] = max(config.pelvis_prior_weight, config.temporal_prior_weight) * scale
-        rows_A.append(np.diag(lever))
-        rows_r.append(lever * e)
+        w[5] = max(config.pelvis_tilt_prior_weight, config.temporal_prior_weight) * scale
+        A = np.diag(lever)
+        r = lever * e
+        # pelvis rows about the pelvis's own axes (X anterior, Y superior, Z lateral)
+        Rp_t = rotvec_to_matrix(q[3:6]).T
+        A[3:6, 3:6] = LEVER_M * Rp_t
+        r[3:6] = LEVER_M * (Rp_t @ e[3:6])
+        rows_A.append(A)
+        rows_r.append(r)
         rows_w.append(w)
     if config.joint_limit_weight > 0:
         lo, hi = JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1]

@@ -128,6 +128,7 @@ class Tracker:
         )
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
+        self._anchor: np.ndarray | None = None  # q of the trial's first good frame
         self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
         self._failures = 0
         self._initialised = False
@@ -236,7 +237,8 @@ class Tracker:
             from legmocap.tracking.complex import solve_complex
 
             return solve_complex(self.model, self.index, frame, q0, self.config, self.intrinsics)
-        return solve_lm(self.model, self.index, frame, q0, self.config, self.intrinsics, q_pred)
+        return solve_lm(self.model, self.index, frame, q0, self.config, self.intrinsics, q_pred,
+                        q_anchor=self._anchor)  # fmt: skip
 
     # -- one frame ----------------------------------------------------------------------
     def step(self, cloud) -> FrameFit:
@@ -246,7 +248,9 @@ class Tracker:
         pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
         if len(pts) < MIN_POINTS:
             return self._empty(time_s, "no_data")
-        frame = frame_data(cloud, self.config, self._rng)
+        # the first fit sets the pelvis yaw anchor: it takes the whole cloud
+        limit = self.config.init_data_points if not self._good else None
+        frame = frame_data(cloud, self.config, self._rng, max_points=limit)
         status = "tracked"
         from_global = False
         if not self._good:  # first frame, or nothing good yet: global registration
@@ -276,6 +280,8 @@ class Tracker:
                 stats=res.stats,
             )
         self._good = (self._good + [(time_s, res.q.copy())])[-3:]
+        if self._anchor is None:
+            self._anchor = res.q.copy()
         if status == "tracked":
             self._quality = (self._quality + [(res.stats.rmse_m, res.stats.inlier_ratio)])[
                 -QUALITY_FRAMES:
@@ -298,7 +304,8 @@ class Tracker:
                                            n_keep=3)  # fmt: skip
             for q in starts:  # the pelvis is held to its prediction (few points of its own)
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
-                                        q_pred, max_iterations=iters))  # fmt: skip
+                                        q_pred, max_iterations=iters,
+                                        q_anchor=self._anchor))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
                 return best_of(good), False
