@@ -196,6 +196,14 @@ class TrackConfig:
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
+    prior_robust_scale_m: float = _opt(
+        0.002,
+        "Huber scale of the temporal prior (m; rotations through its 0.1 m lever arm): a "
+        "larger departure from the constant-velocity prediction is pulled back with a "
+        "bounded force, so that accelerations (gait swing, the pelvis's bob) do not lag; "
+        "the pelvis orientation stays quadratic (0: all quadratic)",
+        ge=0,
+    )
     pelvis_prior_weight: float = _opt(
         0.1, "pull of the pelvis list and yaw (about its X, Y axes) toward its prediction", ge=0
     )

@@ -54,6 +54,16 @@ def test_thesis_motion_reaches_90_degrees(body):
     assert abs(a[0, 0] - a[-1, 0]) < 1e-6  # returns to the standing pose
 
 
+def test_gait_feet_touch_but_never_enter_the_floor(body):
+    """The stance foot carries the body: the lowest point of the feet stays at its standing
+    height (4 mm, the sole's rounding) in every frame, heel or toes; no foot goes below."""
+    track = pose_track("gait", motion_times(2.2, 30.0), body)
+    feet = np.isin(body.part, [body.part_names.index(p) for p in ("right_foot", "left_foot")])
+    low = [skin_vertices(body, p)[feet, 1].min() for p in bone_poses(body, track)]
+    rest_low = body.vertices_m[feet, 1].min()
+    np.testing.assert_allclose(low, rest_low, atol=1e-6)
+
+
 def test_landmarks_sit_on_the_surface(body):
     v, tri = body.vertices_m, body.triangles
     rest = np.stack([body.landmarks_m[n] for n in LANDMARKS])

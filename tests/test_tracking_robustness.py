@@ -158,3 +158,26 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     assert not tracker._ok(loose(0.0053, 0.80), strict=True)  # the leg on the standing leg
     assert not tracker._ok(loose(0.0030, 0.59), strict=True)
     assert tracker._ok(loose(0.0053, 0.59))  # while tracking, the absolute limits only
+
+
+def test_temporal_prior_is_robust_except_for_the_pelvis_orientation():
+    """A joint far from its constant-velocity prediction (an acceleration) is pulled back
+    with a bounded force (Huber); small departures and the pelvis orientation stay
+    quadratic."""
+    from legmocap.tracking.terms import prior_rows
+
+    cfg = TrackConfig(joint_limit_weight=0.0)
+    q_pred = np.zeros(11)
+    q = q_pred.copy()
+    q[9] = np.radians(20.0)  # knee 20 deg off: 35 mm through the lever arm
+    q[4] = np.radians(20.0)  # pelvis orientation as far off
+    q[6] = np.radians(0.5)  # hip flexion within the Huber scale
+    _, r, w = prior_rows(q, q_pred, cfg, scale=1.0)
+    force = np.abs(w * r)
+    assert force[9] == pytest.approx(cfg.temporal_prior_weight * cfg.prior_robust_scale_m)
+    assert w[4] == pytest.approx(cfg.pelvis_prior_weight)
+    assert w[6] == pytest.approx(cfg.temporal_prior_weight)
+    quadratic = TrackConfig(joint_limit_weight=0.0, prior_robust_scale_m=0.0)
+    assert prior_rows(q, q_pred, quadratic, scale=1.0)[2][9] == pytest.approx(
+        quadratic.temporal_prior_weight
+    )

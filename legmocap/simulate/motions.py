@@ -22,9 +22,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from legmocap.errors import SimulationError
-from legmocap.simulate.body import Body
+from legmocap.simulate.body import BONES, Body
 from legmocap.simulate.rig import PoseTrack, bone_poses
 
 __all__ = ["Motion", "MOTIONS", "ARM_STYLES", "get_motion", "motion_times", "pose_track"]
@@ -198,20 +199,40 @@ def _arms(style: str, swing: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
+def _foot_hulls(body: Body) -> list[tuple[int, np.ndarray]]:
+    """(bone index, (k, 4) homogeneous convex-hull vertices in the bone's rest frame) of both
+    feet (rigid meshes): a foot's lowest point in any pose is one of these."""
+    out = []
+    for part, bone in (("right_foot", "foot"), ("left_foot", "lfoot")):
+        v = body.vertices_m[body.part == body.part_names.index(part)]
+        v = v[ConvexHull(v).vertices]
+        b = BONES.index(bone)
+        local = (v - body.T_body_bone[b, :3, 3]) @ body.T_body_bone[b, :3, :3]
+        out.append((b, np.column_stack([local, np.ones(len(local))])))
+    return out
+
+
+def _lowest_foot_height(poses: np.ndarray, hulls: list[tuple[int, np.ndarray]]) -> np.ndarray:
+    """(T,) height (body Y, the floor is y = 0) of the lowest point of either foot; poses
+    (T, B, 4, 4) bone poses."""
+    return np.min([np.min(poses[:, b, 1, :] @ h.T, axis=1) for b, h in hulls], axis=0)
+
+
 def pose_track(
     motion: Motion | str, times_s: np.ndarray, body: Body, arms: str = "folded"
 ) -> PoseTrack:
     """The motion's poses at ``times_s`` for ``body``; ``foot_on_floor`` motions shift the
-    pelvis vertically so that the lower ankle centre stays at its standing height."""
+    pelvis vertically so that the lowest point of the feet stays at its standing height
+    (the foot in contact touches the floor, heel or toes; neither foot enters the floor)."""
     m = get_motion(motion) if isinstance(motion, str) else motion
     t = np.asarray(times_s, float)
     ang, left, offset, rotvec, swing = m.legs(t, body.rest_angles_rad)
     track = PoseTrack(offset, rotvec, ang, left, _arms(arms, swing, t))
     if m.foot_on_floor:
-        poses = bone_poses(body, track)
-        rest_y = body.T_body_bone[3, 1, 3]
-        low = np.minimum(poses[:, 3, 1, 3], poses[:, 6, 1, 3])
+        hulls = _foot_hulls(body)
+        rest_low = _lowest_foot_height(body.T_body_bone[None], hulls)[0]
+        low = _lowest_foot_height(bone_poses(body, track), hulls)
         offset = offset.copy()
-        offset[:, 1] += rest_y - low
+        offset[:, 1] += rest_low - low
         track = PoseTrack(offset, rotvec, ang, left, track.arms_rad)
     return track

@@ -303,6 +303,19 @@ def model_to_data(
     return normal_equations(H), g, n_checked, rms, cover
 
 
+def _prior_robust_weights(r: np.ndarray, scale_m: float) -> np.ndarray:
+    """(11,) Huber IRLS weights of the temporal prior's residuals r (11,) (metres, rotations
+    through the lever arm); 1 for the pelvis orientation, which leans on its prediction by
+    design (its data cannot hold it). The constant-velocity prediction misses real
+    accelerations by centimetres (the knee in swing, the pelvis at a contact change of
+    gait): a quadratic pull then drags the hinge angles off the data (docs/tracking.md)."""
+    if scale_m <= 0:
+        return np.ones(len(r))
+    w = robust_weights(r, "huber", scale_m)
+    w[3:6] = 1.0
+    return w
+
+
 def prior_rows(
     q: np.ndarray,
     q_pred: np.ndarray | None,
@@ -310,8 +323,8 @@ def prior_rows(
     scale: float,
     q_anchor: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Temporal prior (toward q_pred), the pelvis-yaw anchor (toward q_anchor) and soft joint
-    limits, weights relative to ``scale``."""
+    """Temporal prior (toward q_pred, robust: ``prior_robust_scale_m``), the pelvis-yaw anchor
+    (toward q_anchor) and soft joint limits, weights relative to ``scale``."""
     lever = np.array([1.0, 1, 1] + [LEVER_M] * 8)
     rows_A, rows_r, rows_w = [], [], []
     if q_anchor is not None and config.pelvis_anchor_weight > 0:
@@ -340,7 +353,7 @@ def prior_rows(
         r[3:6] = LEVER_M * (Rp_t @ e[3:6])
         rows_A.append(A)
         rows_r.append(r)
-        rows_w.append(w)
+        rows_w.append(w * _prior_robust_weights(r, config.prior_robust_scale_m))
     if config.joint_limit_weight > 0:
         lo, hi = JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1]
         qj = q[6:11]
