@@ -258,6 +258,33 @@ def angle_stats(r: CaseResult, filtered: bool = False) -> np.ndarray:
     return out
 
 
+def model_floor(case: SimulatedCase, step: int = 2) -> np.ndarray:
+    """RMS angle error (5,) of the model fitted to the truth landmarks (least squares on q,
+    every ``step``-th frame): what the model itself costs (landmark placement error on the
+    scan, scan mismatch), whatever the tracking; the tracked error cannot be expected below
+    it."""
+    from scipy.optimize import least_squares
+
+    model, tl = case.model, case.truth.landmark_dict
+    names0, _ = marker_positions(model, forward_kinematics(model, model.q_scan))
+    common = [n for n in names0 if n in tl]
+    q = model.q_scan.copy()
+    errors = []
+    for i, _ in case.clouds[::step]:
+        target = np.stack([tl[n][i] for n in common])
+
+        def residual(qq, target=target):
+            names, pos = marker_positions(model, forward_kinematics(model, qq))
+            m = dict(zip(names, pos, strict=False))
+            return (np.stack([m[n] for n in common]) - target).ravel()
+
+        q = least_squares(residual, q, method="lm").x
+        names, pos = marker_positions(model, forward_kinematics(model, q))
+        est = np.degrees(angles_from_landmarks(dict(zip(names, pos, strict=False))))
+        errors.append(est - case.truth.angles_deg[i])
+    return np.sqrt(np.mean(np.square(errors), axis=0))
+
+
 def print_case(r: CaseResult, level: str) -> bool:
     ok_raw = _print_table(r, level, filtered=False)
     return _print_table(r, level, filtered=True) or ok_raw
@@ -303,10 +330,12 @@ def main(argv: list[str] | None = None) -> int:
     for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
             for case in args.cases.split(","):
-                r = run_case(
-                    case, size, level, solver=args.solver, duration_s=dur, cache=args.cache
-                )
+                sc = cached_case(args.cache, case, size, level, duration_s=dur)
+                r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
                 summary.append((r.name, print_case(r, level)))
+                floor = model_floor(sc)
+                print("  model floor (the model fitted to the truth landmarks), RMS deg:"
+                      + "".join(f"{v:6.2f}" for v in floor))  # fmt: skip
     if args.ablation:
         case, size = args.effect_case.split("/")
         for level in args.levels.split(","):
