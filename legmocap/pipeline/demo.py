@@ -113,7 +113,7 @@ class TrialAccuracy:
     of the result, as exported); landmark_rmse_mm : RMS distance of the 11 tracked
     landmarks to their true positions (camera frame, every tracked frame);
     landmark_offset_mm : (3,) their mean error (camera x, y, z), the part of the error
-    that is a constant offset (the simulated sensor has a depth bias, along z);
+    that is a constant offset (the simulated sensor's depth error left after calibration);
     landmark_rmse_without_offset_mm : the RMSE once that offset is removed;
     joint_centre_rmse_mm : the same per joint centre (RHJC, RKJC, RAJC); frames : frames
     in the recording; simulated : frames simulated (the simulated sensor drops some);
@@ -263,8 +263,9 @@ def accuracy_lines(acc: TrialAccuracy) -> list[str]:
     )
     lines.append(
         f"  mean offset {math.hypot(*off):.1f} mm (camera x y z "
-        f"{off[0]:+.1f} {off[1]:+.1f} {off[2]:+.1f} mm; the simulated sensor has a depth "
-        f"bias); RMSE {acc.landmark_rmse_without_offset_mm:.1f} mm without it"
+        f"{off[0]:+.1f} {off[1]:+.1f} {off[2]:+.1f} mm: the simulated sensor's depth error "
+        f"left after calibration, and the landmark placement); RMSE "
+        f"{acc.landmark_rmse_without_offset_mm:.1f} mm without it"
     )
     lost = acc.simulated - acc.frames
     lines.append(
