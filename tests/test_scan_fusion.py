@@ -232,3 +232,16 @@ def test_fusing_a_simulated_scan_recording_matches_the_true_surface():
     T_true = np.linalg.inv(poses[0]) @ poses
     err = np.linalg.norm(fused.T_world_camera[:, :3, 3] - T_true[:, :3, 3], axis=1)
     assert err.max() < 0.02, err
+
+
+def test_the_sensor_depth_offset_is_corrected_before_fusion():
+    """Readings 15 mm too far (a Kinect v2's offset) fuse 15 mm off the surface unless
+    ``depth_offset_m`` (``legmocap calibrate-depth``) takes the offset out first."""
+    mesh = subject_mesh()
+    frames, poses = render_orbit(mesh)
+    biased = [np.where(f > 0, f + 15, 0).astype(np.uint16) for f in frames]
+    cfg = dataclasses.replace(ModelConfig(), scan_voxel_size_m=0.005, scan_truncation_m=0.02)
+    for offset_m, lo, hi in ((0.015, 0.0, 0.003), (0.0, 0.006, 1.0)):
+        scan = fuse_depth_frames(biased, CAMERA, cfg, depth_offset_m=offset_m)
+        world = scan.points_m @ poses[0][:3, :3].T + poses[0][:3, 3]
+        assert lo <= np.median(surface_distance(mesh, world)) < hi, offset_m

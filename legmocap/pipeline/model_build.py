@@ -247,7 +247,8 @@ def fuse_scan_file(
                     progress(i + 1, total)
 
         try:
-            fused = fuse_depth_frames(frames(), session.intrinsics, cfg)
+            offset = config.preprocess.depth_offset_m if isinstance(config, Config) else 0.0
+            fused = fuse_depth_frames(frames(), session.intrinsics, cfg, depth_offset_m=offset)
         except ModelBuildError as exc:
             raise ModelBuildError(f"{session_path}: recording {recording!r}: {exc}") from None
     log.info(

@@ -231,6 +231,7 @@ def fuse_depth_frames(
     refresh_every: int = 1,
     min_fitness: float = 0.15,
     progress: Callable[[int], None] | None = None,
+    depth_offset_m: float = 0.0,
 ) -> FusedScan:
     """Fuse depth images (each (H, W) in depth units) into one surface (module docstring).
 
@@ -240,7 +241,9 @@ def fuse_depth_frames(
 
     refresh_every : frames between re-extractions of the model surface from the volume;
     min_fitness : a frame whose final ICP inlier share is below this is not integrated
-    (counted in ``n_frames_skipped``); progress : called with each frame's index.
+    (counted in ``n_frames_skipped``); progress : called with each frame's index;
+    depth_offset_m : the sensor's systematic depth error, subtracted from every reading
+    (``[preprocess] depth_offset_m``, from ``legmocap calibrate-depth``).
     """
     o3d = _o3d()
     o3c = o3d.core
@@ -272,6 +275,9 @@ def fuse_depth_frames(
         if progress is not None:
             progress(i)
         depth_m = undistort_depth(depth, intrinsics)
+        if depth_offset_m:
+            depth_m = np.where(depth_m > 0, depth_m - np.float32(depth_offset_m), 0.0)
+            depth_m = np.maximum(depth_m, 0.0).astype(np.float32)
         depth_m[depth_m > config.scan_max_depth_m] = 0.0
         valid = depth_m > 0
         if np.count_nonzero(valid) < 500:
