@@ -18,6 +18,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from legmocap.models.articulated import ArticulatedModel
+from legmocap.tracking.kernels import nearest_from_cell
 
 __all__ = ["SegmentIndex", "ModelIndex", "model_index"]
 
@@ -25,7 +26,7 @@ __all__ = ["SegmentIndex", "ModelIndex", "model_index"]
 @numba.njit(cache=True)
 def _grid_nearest(local, grid, origin, cell_m, points, neighbours, max_d):  # pragma: no cover
     n = local.shape[0]
-    nx, ny, nz, k = grid.shape
+    nx, ny, nz = grid.shape[:3]
     idx = np.full(n, -1, np.int64)
     dist = np.full(n, np.inf)
     for p in range(n):
@@ -34,36 +35,10 @@ def _grid_nearest(local, grid, origin, cell_m, points, neighbours, max_d):  # pr
         cz = int(np.floor((local[p, 2] - origin[2]) / cell_m + 0.5))
         if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
             continue
-        best = -1
-        bd = np.inf
-        for j in range(k):
-            c = grid[cx, cy, cz, j]
-            if c < 0:
-                break
-            d = 0.0
-            for a in range(3):
-                e = points[c, a] - local[p, a]
-                d += e * e
-            if d < bd:
-                bd = d
-                best = c
+        best, bd = nearest_from_cell(grid[cx, cy, cz], points, neighbours, local[p, 0],
+                                     local[p, 1], local[p, 2])  # fmt: skip
         if best < 0:
             continue
-        # descend the model's neighbour graph until no neighbour is nearer
-        for _ in range(4):
-            moved = False
-            for j in range(neighbours.shape[1]):
-                c = neighbours[best, j]
-                d = 0.0
-                for a in range(3):
-                    e = points[c, a] - local[p, a]
-                    d += e * e
-                if d < bd:
-                    bd = d
-                    best = c
-                    moved = True
-            if not moved:
-                break
         bd = np.sqrt(bd)
         if bd <= max_d:
             idx[p] = best

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["PackedIndex", "pack_index", "correspond_all", "accumulate_rows"]
+__all__ = ["PackedIndex", "pack_index", "correspond_all", "accumulate_rows", "nearest_from_cell"]
 
 FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3], np.int64)
 
@@ -53,13 +53,44 @@ def pack_index(segments) -> PackedIndex:
                        cells, cut_n, cut_o)  # fmt: skip
 
 
+@numba.njit(cache=True, inline="always")
+def nearest_from_cell(cands, pts, nb, x, y, z):  # pragma: no cover - jitted
+    """The model point nearest (x, y, z) (segment frame) among a field cell's candidates
+    ``cands`` (-1 terminated), refined by descending the model's neighbour graph ``nb``
+    until no neighbour is nearer (at most 4 steps). Returns (index or -1, squared distance).
+    """
+    best = -1
+    bd = np.inf
+    for j in range(cands.shape[0]):
+        c = cands[j]
+        if c < 0:
+            break
+        d = (pts[c, 0] - x) ** 2 + (pts[c, 1] - y) ** 2 + (pts[c, 2] - z) ** 2
+        if d < bd:
+            bd = d
+            best = c
+    if best < 0:
+        return best, bd
+    for _ in range(4):
+        moved = False
+        for j in range(nb.shape[1]):
+            c = nb[best, j]
+            d = (pts[c, 0] - x) ** 2 + (pts[c, 1] - y) ** 2 + (pts[c, 2] - z) ** 2
+            if d < bd:
+                bd = d
+                best = c
+                moved = True
+        if not moved:
+            break
+    return best, bd
+
+
 @numba.njit(cache=True)
 def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut_n, cut_o,
                    max_d):  # pragma: no cover  # fmt: skip
     """Per data point: segment (-1), global model index, distance, world model point/normal."""
     n = points.shape[0]
     nseg = poses.shape[0]
-    k = grids.shape[1]
     seg_out = np.full(n, -1, np.int64)
     idx_out = np.full(n, -1, np.int64)
     d_out = np.full(n, np.inf)
@@ -90,35 +121,9 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
             if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
                 continue
             row = dims[s, 3] + (cx * ny + cy) * nz + cz
-            best = -1
-            bd = np.inf
-            for j in range(k):
-                c = grids[row, j]
-                if c < 0:
-                    break
-                d = 0.0
-                for a in range(3):
-                    e = pts[c, a] - loc[a]
-                    d += e * e
-                if d < bd:
-                    bd = d
-                    best = c
+            best, bd = nearest_from_cell(grids[row], pts, nb, loc[0], loc[1], loc[2])
             if best < 0:
                 continue
-            for _ in range(4):
-                moved = False
-                for j in range(nb.shape[1]):
-                    c = nb[best, j]
-                    d = 0.0
-                    for a in range(3):
-                        e = pts[c, a] - loc[a]
-                        d += e * e
-                    if d < bd:
-                        bd = d
-                        best = c
-                        moved = True
-                if not moved:
-                    break
             bd = np.sqrt(bd)
             if bd > max_d or bd >= d_out[p]:
                 continue
