@@ -56,6 +56,9 @@ def test_noise_free_sequence_recovers_known_poses(leg):
     assert np.abs(err).max() < 1.0
     pelvis = np.array([f.q[:3] for f in fits]) - truth[:, :3]
     assert np.abs(pelvis).max() < 0.005
+    # the image confirms the visible model points of the leg segments (model-side coverage)
+    cov = np.array([f.segment_coverage for f in fits])
+    assert np.all(cov[:, 1:] > 0.9) and np.all(cov[:, 1:] <= 1.0)
 
 
 def test_kinect_noise_sequence_meets_the_clean_target(leg):

@@ -25,7 +25,7 @@ from legmocap.geometry.rotations import euler_zxy, make_transform, matrix_to_rot
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.chain import ChainState, chain_state, continuous_rotvec
 from legmocap.tracking.closest import ModelIndex
-from legmocap.tracking.lm import FitStats, SolveResult, fit_stats
+from legmocap.tracking.lm import SolveResult, fit_stats, with_coverage
 from legmocap.tracking.terms import FrameData, correspondences, data_to_model, model_to_data
 
 __all__ = ["solve_complex", "q_to_full", "full_to_q", "complex_objective"]
@@ -169,7 +169,5 @@ def solve_complex(
     dt = data_to_model(state, index, frame.points, config)
     stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
     _, _, _, rms, (n_expl, n_test) = model_to_data(state, index, frame, intrinsics, config)
-    if n_test >= 20:
-        stats = FitStats(stats.rmse_m, n_expl / n_test, stats.segment_rmse_m,
-                         stats.segment_inliers, rms)  # fmt: skip
+    stats = with_coverage(stats, n_expl, n_test, rms)
     return SolveResult(q=q, converged=converged, iterations=evals, stats=stats)

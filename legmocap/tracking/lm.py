@@ -10,7 +10,7 @@ exactly at every iterate (Pellegrini et al. 2008; Tagliasacchi et al. 2015).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from legmocap.tracking.terms import (
     prior_rows,
 )
 
-__all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm"]
+__all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm", "with_coverage"]
 
 _STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 8)
 
@@ -42,7 +42,8 @@ class FitStats:
     within ``inlier_distance_m`` (the fraction of data inliers when there is no depth
     image); this stays meaningful when the cloud holds more than the leg (trunk, other leg).
     segment_rmse_m, segment_inliers : per segment; free_space_rms_m : RMS visibility
-    violation of the model points.
+    violation of the model points; segment_coverage : (4,) the coverage per segment (NaN
+    where fewer than MIN_TESTED of its model points could be tested).
     """
 
     rmse_m: float
@@ -50,6 +51,7 @@ class FitStats:
     segment_rmse_m: np.ndarray
     segment_inliers: np.ndarray
     free_space_rms_m: float = 0.0
+    segment_coverage: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
 
     @property
     def score(self) -> float:
@@ -63,6 +65,24 @@ class SolveResult:
     converged: bool
     iterations: int
     stats: FitStats
+
+
+#: fewest tested model points that make a coverage (of the frame, of a segment)
+MIN_TESTED = 20
+
+
+def with_coverage(stats: FitStats, explained: np.ndarray, tested: np.ndarray,
+                  free_space_rms_m: float) -> FitStats:  # fmt: skip
+    """The stats with the model-side coverage of ``model_to_data`` (counts per segment,
+    (4,)): the frame's (when at least MIN_TESTED points were tested; else the data-side
+    inlier ratio stays) and each segment's."""
+    explained, tested = np.asarray(explained), np.asarray(tested)
+    total = int(tested.sum())
+    coverage = int(explained.sum()) / total if total >= MIN_TESTED else stats.inlier_ratio
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_segment = np.where(tested >= MIN_TESTED, explained / np.maximum(tested, 1), np.nan)
+    return FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
+                    free_space_rms_m, per_segment)  # fmt: skip
 
 
 def fit_stats(
@@ -125,9 +145,7 @@ def solve_lm(
             k = config.free_space_weight * scale / max(n_checked, 1)
             H += k * Hm
             g += k * gm
-        coverage = n_expl / n_test if n_test >= 20 else stats.inlier_ratio
-        stats = FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
-                         rms)  # fmt: skip
+        stats = with_coverage(stats, n_expl, n_test, rms)
         Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor)
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])

@@ -48,6 +48,8 @@ JOINT_LIMITS_RAD = np.radians(
 )
 #: lever arm (m) turning rotation coordinates into lengths in the priors
 LEVER_M = 0.1
+#: the coverage counts of a frame without a depth image (explained, tested per segment)
+_NO_COVER = (np.zeros(4, np.int64), np.zeros(4, np.int64))
 
 
 @dataclass(frozen=True)
@@ -222,11 +224,12 @@ def model_to_data(
     """Normal equations of the free-space and silhouette rows (unit weights per row; the
     caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested)):
     n_checked model points faced the camera; rms_m is the RMS violation over them; of the
-    n_tested that project onto a reading and are not hidden behind nearer foreground,
-    n_explained lie within ``inlier_distance_m`` of the observed depth (the coverage).
+    n_tested (4,) per segment that project onto a reading and are not hidden behind nearer
+    foreground, n_explained (4,) lie within ``inlier_distance_m`` of the observed depth (the
+    coverage).
     """
     if frame.depth_m is None or frame.foreground is None:
-        return np.zeros((11, 11)), np.zeros(11), 0, 0.0, (0, 0)
+        return np.zeros((11, 11)), np.zeros(11), 0, 0.0, _NO_COVER
     xs, segs = [], []
     for k, si in enumerate(index.segments):
         sel = index.sample_idx[k]
@@ -242,7 +245,7 @@ def model_to_data(
     keep = x[:, 2] > 0.1
     x, s = x[keep], s[keep]
     if len(x) == 0:
-        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, (0, 0)
+        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, _NO_COVER
     u, v = intrinsics.project(x)
     ui = np.round(u).astype(int)
     vi = np.round(v).astype(int)
@@ -257,7 +260,7 @@ def model_to_data(
     occluded = fg & (d > 0) & (d < z - max(tau, config.inlier_distance_m))
     tested = (d > 0) & ~occluded
     explained = fg & (np.abs(z - d) <= max(tau, config.inlier_distance_m))
-    cover = (int(explained.sum()), int(tested.sum()))
+    cover = (np.bincount(s[explained], minlength=4), np.bincount(s[tested], minlength=4))
     xs_, ss_, Ds_, rs_ = [], [], [], []
     # (a) in front of the observed foreground surface: push back along the optical axis
     front = fg & (d > 0) & (z < d - tau)

@@ -20,7 +20,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,7 +63,8 @@ class FrameFit:
 
     q : (11,) coordinates (NaN unless tracked or reinitialised); status : one of STATUSES;
     rmse_m, inlier_ratio : data-to-model fit; segment_rmse_m : (4,); segment_inliers : (4,)
-    int; time_s : the frame's time.
+    int; time_s : the frame's time; segment_coverage : (4,) each segment's model-side
+    coverage (NaN: too few of its points could be tested).
     """
 
     q: np.ndarray
@@ -75,6 +76,7 @@ class FrameFit:
     segment_rmse_m: np.ndarray
     segment_inliers: np.ndarray
     time_s: float
+    segment_coverage: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
 
     @property
     def tracked(self) -> bool:
@@ -331,6 +333,7 @@ class Tracker:
             segment_rmse_m=np.asarray(s.segment_rmse_m, float),
             segment_inliers=np.asarray(s.segment_inliers, int),
             time_s=time_s,
+            segment_coverage=np.asarray(s.segment_coverage, float),
         )
 
     def _empty(self, time_s: float, status: str) -> FrameFit:
