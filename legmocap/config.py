@@ -72,6 +72,12 @@ class ModelConfig:
 
     voxel_size_m: float = _opt(0.002, "voxel grid edge of the model point clouds", gt=0, le=0.05)
     hip_plane_margin_m: float = _opt(0.05, "points this close to the hip plane are dropped", ge=0)
+    hip_plane_pelvis_margin_m: float = _opt(
+        0.05,
+        "points this close to the hip plane on the pelvis side are dropped (the thigh side:"
+        " hip_plane_margin_m)",
+        ge=0,
+    )
     knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
     ankle_plane_margin_m: float = _opt(
         0.03, "points this close to the ankle plane are dropped", ge=0

@@ -148,6 +148,16 @@ def test_point_counts_are_sensible_and_points_stay_inside_their_cuts(model):
                 assert beyond.max() < 1e-9
 
 
+def test_hip_margin_on_the_pelvis_side_is_separate(scan):
+    points, _, _, landmarks = scan
+    narrow = dataclasses.replace(CFG, hip_plane_pelvis_margin_m=0.02)
+    base = scan_labels(points, landmarks, CFG)
+    labels = scan_labels(points, landmarks, narrow)
+    np.testing.assert_array_equal(labels[labels != 0], base[labels != 0])  # the rest as is
+    assert np.all(labels[base == 0] == 0)  # the pelvis only grows, toward the hip plane
+    assert np.sum(labels == 0) > np.sum(base == 0)
+
+
 def test_voxel_grid_spacing(model):
     for seg in model.segments:
         d, _ = cKDTree(seg.points_m).query(seg.points_m, k=2)

@@ -17,7 +17,8 @@ The planes follow the thesis (the method's model build):
   above mid-ASIS along the pelvis Y axis.
 
 Points within the plane margins (``hip_plane_margin_m``, ``knee_plane_margin_m``,
-``ankle_plane_margin_m``) on either side are dropped, as are the left leg (below the mirrored
+``ankle_plane_margin_m``) on either side are dropped (on the pelvis side of the hip
+planes: ``hip_plane_pelvis_margin_m``), as are the left leg (below the mirrored
 hip plane, left of the midsagittal plane) and everything above the navel cut. Thigh and
 shank points much farther from the bone line than the rest of their slice of the limb
 (``ModelConfig.limb_radius_factor``: a hand resting on the thigh) are dropped as well.
@@ -64,6 +65,12 @@ class TransitionPlane:
     margin_m: float
     before: str
     beyond: str
+    before_margin_m: float | None = None  # margin on the ``before`` side (None: margin_m)
+
+    @property
+    def margin_before_m(self) -> float:
+        """Margin (m) on the ``before`` side of the plane."""
+        return self.margin_m if self.before_margin_m is None else self.before_margin_m
 
     def signed_distance(self, points_m: np.ndarray) -> np.ndarray:
         """(n,) signed distance of points (n, 3), positive on the ``beyond`` side."""
@@ -120,10 +127,11 @@ def transition_planes(
     # line (the pelvis's own Y axis tilts with the pelvis, about 10 degrees)
     up = unit(hjc - ajc)
     del x_p
+    hip_m, pelvis_m = config.hip_plane_margin_m, config.hip_plane_pelvis_margin_m
     return {
-        "hip": TransitionPlane("hip", hjc, n_hip, config.hip_plane_margin_m, "pelvis", "thigh"),
+        "hip": TransitionPlane("hip", hjc, n_hip, hip_m, "pelvis", "thigh", pelvis_m),
         "hip_left": TransitionPlane(
-            "hip_left", lhjc, n_hip_left, config.hip_plane_margin_m, "pelvis", "left_leg"
+            "hip_left", lhjc, n_hip_left, hip_m, "pelvis", "left_leg", pelvis_m
         ),
         "knee": TransitionPlane("knee", kjc, n_knee, config.knee_plane_margin_m, "thigh", "shank"),
         "ankle": TransitionPlane(
@@ -141,7 +149,7 @@ def label_points(points_m: np.ndarray, planes: dict[str, TransitionPlane]) -> np
     m = {name: plane.margin_m for name, plane in planes.items()}
     right = d["midline"] >= 0.0
     d_hip = np.where(right, d["hip"], d["hip_left"])
-    pelvis = (d_hip < -m["hip"]) & (d["navel"] <= 0.0)
+    pelvis = (d_hip < -planes["hip"].margin_before_m) & (d["navel"] <= 0.0)
     leg = right & (d["hip"] > m["hip"])
     thigh = leg & (d["knee"] < -m["knee"])
     below_knee = leg & (d["knee"] > m["knee"])
