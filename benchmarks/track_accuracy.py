@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from legmocap.config import ModelConfig, PreprocessConfig, TrackConfig
+from legmocap.geometry.rotations import kabsch, matrix_to_rotvec, rotvec_to_matrix
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
@@ -276,10 +277,17 @@ def model_floor(case: SimulatedCase, step: int = 2) -> np.ndarray:
     model, tl = case.model, case.truth.landmark_dict
     names0, _ = marker_positions(model, forward_kinematics(model, model.q_scan))
     common = [n for n in names0 if n in tl]
-    q = model.q_scan.copy()
+    q = None
     errors = []
     for i, _ in case.clouds[::step]:
         target = np.stack([tl[n][i] for n in common])
+        if q is None:  # start: the scan pose moved rigidly onto the first frame's landmarks
+            names, pos = marker_positions(model, forward_kinematics(model, model.q_scan))
+            m = dict(zip(names, pos, strict=False))
+            T = kabsch(np.stack([m[n] for n in common]), target)
+            q = model.q_scan.copy()
+            q[:3] = T[:3, :3] @ q[:3] + T[:3, 3]
+            q[3:6] = matrix_to_rotvec(T[:3, :3] @ rotvec_to_matrix(q[3:6]))
 
         def residual(qq, target=target):
             names, pos = marker_positions(model, forward_kinematics(model, qq))
