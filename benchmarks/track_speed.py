@@ -86,7 +86,8 @@ def _run(solver: str, model, intrinsics, background, frames) -> dict:
     from legmocap.tracking.tracker import Tracker
 
     proc = FrameProcessor(intrinsics, background, PreprocessConfig())
-    tracker = Tracker(model, dataclasses.replace(TrackConfig(), solver=solver), intrinsics)
+    tracker = Tracker(model, dataclasses.replace(TrackConfig(), solver=solver), intrinsics,
+                      floor_plane=proc.floor_plane)  # as `legmocap track` does  # fmt: skip
     t_proc, t_track, statuses, n_points, wall = [], [], {}, [], []
     for depth, t in frames:
         w0 = time.perf_counter()
