@@ -9,10 +9,12 @@
 * a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
   ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
   inliers or an RMS above ``max_segment_rmse_m``, whose pelvis moved faster than
-  ``max_pelvis_speed_m_s`` or points down has collapsed (a fit found by recovery must also
-  give the pelvis ``min_segment_inliers``): it is re-initialised around the last good pose
-  with a wider search (and by global registration after ``reinit_after_failures``
-  consecutive failures);
+  ``max_pelvis_speed_m_s`` or points down has collapsed: it is searched again, by the
+  articulated grid search around the prediction (``chain_search.py``), then perturbations
+  of the last good pose, then the global registration (at once after
+  ``reinit_after_failures`` consecutive failures); a recovered fit must also be about as
+  tight as the trial's recent good frames, and one of the global registration must give
+  the pelvis ``min_segment_inliers``;
   a frame that still fails is marked ``failed`` with q NaN, never kept;
 * an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
 """
