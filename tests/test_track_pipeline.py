@@ -306,3 +306,7 @@ def test_cli_tracks_with_the_real_tracker(files, tmp_path) -> None:
     result = read_result(out)
     assert list(result.trials) == ["tiny"] and result.provenance["solver"] == "lm"
     assert not partial_path(out).exists()
+    tiny = result.trials["tiny"]  # the real tracker's per-segment statistics are kept (of
+    # the last fit tried, failed frames too: they say why a frame failed)
+    assert tiny.segment_inliers.shape == tiny.segment_coverage.shape == (2, 4)
+    assert tiny.segment_inliers[:, 1].min() > 0 and np.isfinite(tiny.segment_coverage[:, 1]).all()

@@ -13,7 +13,8 @@ Layout::
                       markers_lab_m (T, M, 3) (derived: T_lab_camera applied),
                       angles_rad_raw (T, 5), angles_rad (T, 5), rmse_m (T,),
                       inlier_ratio (T,), iterations (T,) int32, converged (T,) bool,
-                      segment_rmse_m (T, 4), T_lab_camera (4, 4)
+                      segment_rmse_m (T, 4), segment_inliers (T, 4) int32,
+                      segment_coverage (T, 4), T_lab_camera (4, 4)
 
 Every array has time as its first axis; NaN where a frame was not tracked.
 """
@@ -73,6 +74,12 @@ _TRIAL_ARRAYS: dict[str, tuple[tuple, Any]] = {
     "converged": ((), np.bool_),
     "segment_rmse_m": ((len(SEGMENTS),), np.float64),
 }
+#: per-frame datasets added in format 1 files by later versions: optional on reading
+#: (absent: None), written with their fill value when a trial has none
+_OPTIONAL_ARRAYS: dict[str, tuple[tuple, Any, Any]] = {
+    "segment_inliers": ((len(SEGMENTS),), np.int32, 0),
+    "segment_coverage": ((len(SEGMENTS),), np.float64, np.nan),
+}
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,9 @@ class TrialResult:
     converged: np.ndarray
     segment_rmse_m: np.ndarray
     T_lab_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
+    #: (T, 4) data inliers and model-side coverage per segment (None in older files)
+    segment_inliers: np.ndarray | None = None
+    segment_coverage: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -149,6 +159,13 @@ def _validate_trial(trial: TrialResult) -> None:
         want = (t, *_shape(spec, m))
         if arr.shape != want:
             raise FormatError(f"trial {trial.name!r}: {name} has shape {arr.shape}, not {want}")
+    for name, (spec, _, _) in _OPTIONAL_ARRAYS.items():
+        value = getattr(trial, name)
+        if value is not None and np.asarray(value).shape != (t, *spec):
+            raise FormatError(
+                f"trial {trial.name!r}: {name} has shape {np.asarray(value).shape}, "
+                f"not {(t, *spec)}"
+            )
     if np.asarray(trial.T_lab_camera).shape != (4, 4):
         raise FormatError(f"trial {trial.name!r}: T_lab_camera must be (4, 4)")
     bad = set(np.unique(np.asarray(trial.status)).tolist()) - set(STATUS_NAMES)
@@ -189,6 +206,11 @@ def write_result(path: str | Path, result: Result) -> Path:
                     data = np.asarray(getattr(trial, key)).astype(dtype)
                     opts = {"compression": "gzip", "compression_opts": 4} if data.size > 64 else {}
                     g.create_dataset(key, data=data, **opts)
+                for key, (spec, dtype, fill) in _OPTIONAL_ARRAYS.items():
+                    value = getattr(trial, key)
+                    if value is None:
+                        value = np.full((trial.n_frames, *spec), fill, dtype)
+                    g.create_dataset(key, data=np.asarray(value).astype(dtype))
                 g.create_dataset("marker_names", data=np.array(trial.marker_names, dtype=_STR))
                 g.create_dataset("T_lab_camera", data=np.asarray(trial.T_lab_camera, np.float64))
                 g.create_dataset("markers_lab_m", data=trial.markers_lab_m, compression="gzip")
@@ -207,6 +229,11 @@ def _read_trial(g: h5py.Group, path: Path) -> TrialResult:
             raise FormatError(f"{path}: missing dataset {g.name}/{key}")
         values[key] = g[key][()]
     names = tuple(plain(n) for n in values.pop("marker_names").tolist())
+    optional = {
+        k: np.asarray(g[k][()], dtype=dtype)
+        for k, (_, dtype, _) in _OPTIONAL_ARRAYS.items()
+        if k in g and isinstance(g[k], h5py.Dataset)
+    }
     trial = TrialResult(
         name=name,
         marker_names=names,
@@ -216,6 +243,7 @@ def _read_trial(g: h5py.Group, path: Path) -> TrialResult:
             if k in _TRIAL_ARRAYS
         },
         T_lab_camera=np.asarray(values["T_lab_camera"], np.float64),
+        **optional,
     )
     try:
         _validate_trial(trial)

@@ -164,6 +164,8 @@ _PER_FRAME = {
     "rmse_m": ((), np.float64, np.nan),
     "inlier_ratio": ((), np.float64, np.nan),  # NaN: no fit (no data)
     "segment_rmse_m": ((4,), np.float64, np.nan),
+    "segment_inliers": ((4,), np.int32, 0),
+    "segment_coverage": ((4,), np.float64, np.nan),  # NaN: too few points to test
 }
 
 
@@ -258,6 +260,10 @@ def _record(arrays: dict[str, np.ndarray], i: int, fit: Any) -> None:
     arrays["rmse_m"][i] = float(fit.rmse_m)
     arrays["inlier_ratio"][i] = float(fit.inlier_ratio)
     arrays["segment_rmse_m"][i] = np.asarray(fit.segment_rmse_m, float)
+    arrays["segment_inliers"][i] = np.asarray(getattr(fit, "segment_inliers", np.zeros(4)), int)
+    arrays["segment_coverage"][i] = np.asarray(
+        getattr(fit, "segment_coverage", np.full(4, np.nan)), float
+    )
 
 
 def _default_tracker_factory() -> TrackerFactory:
@@ -320,6 +326,8 @@ def _finish_trial(
         converged=arrays["converged"],
         segment_rmse_m=arrays["segment_rmse_m"],
         T_lab_camera=T_lab_camera,
+        segment_inliers=arrays["segment_inliers"],
+        segment_coverage=arrays["segment_coverage"],
     )
 
 
