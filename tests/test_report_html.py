@@ -107,3 +107,19 @@ def test_report_without_reference_or_session(result_with_session, tmp_path: Path
     ]  # fmt: skip
     r = CliRunner().invoke(cli, ["report", str(f["result"]), "-o", str(tmp_path / "no/x.html")])
     assert r.exit_code == 1 and "output folder does not exist" in r.output
+
+
+def test_fit_quality_figure_draws_each_segments_coverage():
+    import numpy as np
+
+    from legmocap.analysis.plots import SEGMENT_COLOURS, plot_fit_quality
+
+    t = np.arange(10) / 30
+    cov = np.tile([0.4, 0.95, 0.9, 0.8], (10, 1))
+    cov[3:6, 0] = np.nan  # too few pelvis points to test: a gap, not a zero
+    fig = plot_fit_quality(t, np.full(10, 0.003), np.full(10, 0.85), ["tracked"] * 10,
+                           min_inlier_ratio=0.5, segment_coverage=cov)  # fmt: skip
+    labels = [line.get_label() for line in fig.axes[1].get_lines()]
+    assert labels[:1] == ["all segments"] and set(SEGMENT_COLOURS) <= set(labels)
+    plain = plot_fit_quality(t, np.full(10, 0.003), np.full(10, 0.85), ["tracked"] * 10)
+    assert [line.get_label() for line in plain.axes[1].get_lines()] == ["inliers"]

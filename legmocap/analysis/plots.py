@@ -116,6 +116,10 @@ def plot_angle_curves(
     return fig
 
 
+#: line colours of the segments in the fit panel (pelvis, thigh, shank, foot)
+SEGMENT_COLOURS = {"pelvis": "#7f7f7f", "thigh": "#9467bd", "shank": "#ff7f0e", "foot": "#8c564b"}
+
+
 def plot_fit_quality(
     times_s: np.ndarray,
     rmse_m: np.ndarray,
@@ -125,11 +129,14 @@ def plot_fit_quality(
     max_rmse_m: float | None = None,
     min_inlier_ratio: float | None = None,
     title: str = "",
+    segment_coverage: np.ndarray | None = None,
 ) -> Figure:
     """Three panels over time: RMS residual (mm), inlier fraction (%), frame status.
 
     times_s, rmse_m, inlier_ratio : (T,); status : T status names (``STATUS_COLOURS``);
-    max_rmse_m / min_inlier_ratio : the failure thresholds, drawn as dotted lines.
+    max_rmse_m / min_inlier_ratio : the failure thresholds, drawn as dotted lines;
+    segment_coverage : (T, 4) optional, each segment's coverage, drawn thin in the inlier
+    panel (where the image stops confirming the foot, a fast swing or an occlusion).
     """
     t = np.asarray(times_s, float)
     status = list(status)
@@ -142,12 +149,17 @@ def plot_fit_quality(
     ax1.set_ylim(bottom=0)
     ax1.legend(loc="best", fontsize=9)
     ax1.grid(True, alpha=0.3)
-    ax2.plot(t, 100.0 * np.asarray(inlier_ratio, float), color="#2ca02c", lw=1.4, label="inliers")
+    ax2.plot(t, 100.0 * np.asarray(inlier_ratio, float), color="#2ca02c", lw=1.4,
+             label="inliers" if segment_coverage is None else "all segments")  # fmt: skip
+    if segment_coverage is not None and np.isfinite(segment_coverage).any():
+        cov = 100.0 * np.asarray(segment_coverage, float)
+        for k, (name, colour) in enumerate(SEGMENT_COLOURS.items()):
+            ax2.plot(t, cov[:, k], color=colour, lw=0.8, ls="--", label=name)
     if min_inlier_ratio is not None:
         ax2.axhline(100 * min_inlier_ratio, color="#d62728", ls=":", label="failure threshold")
     ax2.set_ylabel("Inlier fraction (%)")
     ax2.set_ylim(0, 105)
-    ax2.legend(loc="best", fontsize=9)
+    ax2.legend(loc="best", fontsize=9, ncol=5)
     ax2.grid(True, alpha=0.3)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     names = list(STATUS_COLOURS)

@@ -253,7 +253,7 @@ def _trial_sections(
             tr.times_s, tr.rmse_m, tr.inlier_ratio, status,
             max_rmse_m=track_cfg.get("max_rmse_m"),
             min_inlier_ratio=track_cfg.get("min_inlier_ratio"),
-            title=f"{name}: fit quality per frame",
+            title=f"{name}: fit quality per frame", segment_coverage=tr.segment_coverage,
         )  # fmt: skip
         png = figure_png(fig)
         p = out_html.with_name(f"{stem}_{name}_fit.png")
