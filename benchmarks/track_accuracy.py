@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from legmocap.config import ModelConfig, PreprocessConfig, TrackConfig
-from legmocap.geometry.rotations import kabsch, matrix_to_rotvec, rotvec_to_matrix
+from legmocap.geometry.rotations import kabsch
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
@@ -95,6 +95,8 @@ class SimulatedCase:
     floor_plane: np.ndarray
     process_ms: float
     fps: float
+    #: the scan's true landmarks and joint centres (scan frame), name -> (3,)
+    scan_landmarks_m: dict | None = None
 
 
 def simulate_case(motion: str, size: str, level: str, *, fps: float | None = None,
@@ -131,7 +133,8 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
     tag = f"{motion}/{size}/{level}" + "".join(f"+{k}" for k in (overrides or {}))
     return SimulatedCase(tag, model, clouds, set(int(z) for z in sim.zero), len(sim), dropped,
                          sim.truth(), sim.intrinsics, proc.floor_plane,
-                         1e3 * t_proc / max(len(clouds), 1), fps)  # fmt: skip
+                         1e3 * t_proc / max(len(clouds), 1), fps,
+                         {**scan.truth.landmarks_m, **scan.truth.joint_centres_m})  # fmt: skip
 
 
 def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> SimulatedCase:
@@ -142,7 +145,7 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
     from pathlib import Path
 
     fps = kw.get("fps") or LEVEL_FPS.get(level, 30.0)
-    key = f"{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-" + "-".join(
+    key = f"v3-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-" + "-".join(
         kw.get("overrides") or {}
     )
     path = Path(cache) / f"{key}.pkl"
@@ -267,38 +270,37 @@ def angle_stats(r: CaseResult, filtered: bool = False) -> np.ndarray:
     return out
 
 
-def model_floor(case: SimulatedCase, step: int = 2) -> np.ndarray:
-    """RMS angle error (5,) of the model fitted to the truth landmarks (least squares on q,
-    every ``step``-th frame): what the model itself costs (landmark placement error on the
-    scan, scan mismatch), whatever the tracking; the tracked error cannot be expected below
-    it."""
-    from scipy.optimize import least_squares
-
+def placement_floor(case: SimulatedCase) -> tuple[np.ndarray, np.ndarray]:
+    """(RMS (5,), mean (5,)) angle error, deg, of the model's own landmarks moved exactly
+    with the true segments: per segment and frame, the true rigid motion from the scan
+    (Kabsch of the segment's true landmarks, scan -> frame) carries the model's scan-pose
+    landmarks (placed on the scan with its 5 mm error, joint centres from them). It is what
+    a perfect surface fit gives, the error a tracker cannot remove. (A least-squares fit
+    of q to the truth landmarks, the session-2 "model floor", spreads the placement error
+    over the segments and understates it: small body, hip adduction 2.4 vs 4.1 deg at the
+    scan pose.)"""
     model, tl = case.model, case.truth.landmark_dict
-    names0, _ = marker_positions(model, forward_kinematics(model, model.q_scan))
-    common = [n for n in names0 if n in tl]
-    q = None
+    if case.scan_landmarks_m is None:
+        return np.full(5, np.nan), np.full(5, np.nan)
+    names, pos = marker_positions(model, forward_kinematics(model, model.q_scan))
+    placed = dict(zip(names, pos, strict=False))
+    true_scan = case.scan_landmarks_m
     errors = []
-    for i, _ in case.clouds[::step]:
-        target = np.stack([tl[n][i] for n in common])
-        if q is None:  # start: the scan pose moved rigidly onto the first frame's landmarks
-            names, pos = marker_positions(model, forward_kinematics(model, model.q_scan))
-            m = dict(zip(names, pos, strict=False))
-            T = kabsch(np.stack([m[n] for n in common]), target)
-            q = model.q_scan.copy()
-            q[:3] = T[:3, :3] @ q[:3] + T[:3, 3]
-            q[3:6] = matrix_to_rotvec(T[:3, :3] @ rotvec_to_matrix(q[3:6]))
-
-        def residual(qq, target=target):
-            names, pos = marker_positions(model, forward_kinematics(model, qq))
-            m = dict(zip(names, pos, strict=False))
-            return (np.stack([m[n] for n in common]) - target).ravel()
-
-        q = least_squares(residual, q, method="lm").x
-        names, pos = marker_positions(model, forward_kinematics(model, q))
-        est = np.degrees(angles_from_landmarks(dict(zip(names, pos, strict=False))))
-        errors.append(est - case.truth.angles_deg[i])
-    return np.sqrt(np.mean(np.square(errors), axis=0))
+    for i, _ in case.clouds:
+        if i in case.zero:
+            continue
+        m = {}
+        for seg in model.segments:
+            common = [n for n in seg.landmarks_m if n in tl and n in true_scan]
+            if len(common) < 3:
+                return np.full(5, np.nan), np.full(5, np.nan)
+            T = kabsch(np.stack([true_scan[n] for n in common]),
+                       np.stack([tl[n][i] for n in common]))  # fmt: skip
+            for n in seg.landmarks_m:
+                m[n] = T[:3, :3] @ placed[n] + T[:3, 3]
+        errors.append(np.degrees(angles_from_landmarks(m)) - case.truth.angles_deg[i])
+    e = np.array(errors)
+    return np.sqrt(np.mean(e**2, axis=0)), e.mean(axis=0)
 
 
 def print_case(r: CaseResult, level: str) -> bool:
@@ -349,9 +351,10 @@ def main(argv: list[str] | None = None) -> int:
                 sc = cached_case(args.cache, case, size, level, duration_s=dur)
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
                 summary.append((r.name, print_case(r, level)))
-                floor = model_floor(sc)
-                print("  model floor (the model fitted to the truth landmarks), RMS deg:"
-                      + "".join(f"{v:6.2f}" for v in floor))  # fmt: skip
+                rms, mean = placement_floor(sc)
+                print("  placement floor (the model's landmarks moved with the true segments),"
+                      " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
+                      + "  mean:" + "".join(f"{v:6.2f}" for v in mean))  # fmt: skip
     if args.ablation:
         case, size = args.effect_case.split("/")
         for level in args.levels.split(","):

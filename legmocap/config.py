@@ -221,6 +221,15 @@ class TrackConfig:
     pelvis_anchor_weight: float = _opt(
         0.2, "pull of the pelvis yaw (about its superior axis) toward the trial's first pose", ge=0
     )
+    pelvis_hold_inliers: int = _opt(
+        12,
+        "while the last good frame's pelvis had fewer data inliers than this (of the "
+        "solver's subsample), its orientation prior weighs pelvis_hold_weight (0: off)",
+        ge=0,
+    )
+    pelvis_hold_weight: float = _opt(
+        1.5, "pull of the pelvis orientation toward its prediction while it is not seen", ge=0
+    )
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
     )

@@ -47,6 +47,27 @@ def test_rotvec_and_axis_angle(rng):
     np.testing.assert_allclose(rotvec_to_matrix(np.zeros(3)), np.eye(3))
 
 
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 2e-3, 0.3, 2.0, 3.0, np.pi - 1e-7])
+def test_single_rotation_fast_paths_match_scipy(rng, angle):
+    """One (3,) rotation vector / one (3, 3) matrix take a scalar path (the tracker's hot
+    loop): the same numbers as scipy's Rotation, and as the array path."""
+    from scipy.spatial.transform import Rotation
+
+    for _ in range(50):
+        v = rng.normal(size=3)
+        v *= angle / np.linalg.norm(v)
+        r = Rotation.from_rotvec(v).as_matrix()
+        np.testing.assert_allclose(rotvec_to_matrix(v), r, atol=1e-15)
+        np.testing.assert_allclose(rotvec_to_matrix(v[None])[0], r, atol=1e-15)
+        np.testing.assert_allclose(matrix_to_rotvec(r), Rotation.from_matrix(r).as_rotvec(),
+                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(matrix_to_rotvec(r), matrix_to_rotvec(r[None])[0], atol=1e-12)
+        axis = rng.normal(size=3)
+        np.testing.assert_allclose(axis_angle_matrix(axis, -angle),
+                                   axis_angle_matrix(axis[None], np.array([-angle]))[0],
+                                   atol=1e-15)  # fmt: skip
+
+
 def test_transforms_and_kabsch(rng):
     t = make_transform(rotvec_to_matrix(rng.normal(size=3)), rng.normal(size=3))
     p = rng.normal(size=(20, 3))

@@ -167,3 +167,29 @@ def test_pelvis_rotation_vector_stays_continuous(leg):
     for f, q in zip(fits, truth, strict=False):
         dR = rotvec_to_matrix(f.q[3:6]) @ rotvec_to_matrix(q[3:6]).T
         assert np.degrees(np.linalg.norm(matrix_to_rotvec(dR))) < 1.0
+
+
+def test_unseen_pelvis_orientation_is_held(leg):
+    """While the last good frame's pelvis had fewer than ``pelvis_hold_inliers`` data
+    inliers (behind a flexed thigh or the hanging arm: 2-7 of 3000 on the realistic
+    rotation), its orientation prior weighs ``pelvis_hold_weight`` instead of the weak
+    list/yaw and tilt weights, and tracking goes on. Here the synthetic pelvis is well seen
+    (~700 inliers), so a threshold above that holds it on every frame."""
+    model, dense = leg
+    seen = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    cfg = dataclasses.replace(TrackConfig(), pelvis_hold_inliers=100_000)
+    held = Tracker(model, cfg, INTRINSICS, floor_plane=FLOOR)
+    rng = np.random.default_rng(3)
+    for t in np.arange(6) / 30:
+        s = np.sin(2 * np.pi * t)
+        q = pose(model, (30 + 10 * s, 4 * s, 15 * s), 40 + 10 * s)  # the pelvis is still
+        cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.002, rng=rng)
+        for tracker in (seen, held):
+            fit = tracker.step(cloud)
+            assert fit.tracked
+            dR = rotvec_to_matrix(fit.q[3:6]) @ rotvec_to_matrix(q[3:6]).T
+            assert np.degrees(np.linalg.norm(matrix_to_rotvec(dR))) < 1.0
+            assert np.abs(np.degrees(fit.q[6:] - q[6:])).max() < 1.5
+    assert seen._solver_config() is seen.config  # ~700 pelvis inliers: seen
+    c = held._solver_config()
+    assert c.pelvis_prior_weight == c.pelvis_tilt_prior_weight == cfg.pelvis_hold_weight

@@ -6,6 +6,8 @@ homogeneous transforms ``(..., 4, 4)``. ``T_a_b`` maps coordinates in frame b to
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -77,6 +79,8 @@ def axis_angle_matrix(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     """Rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues), shape (..., 3, 3)."""
     axis = unit(axis)
     angle = np.asarray(angle_rad, float)
+    if axis.shape == (3,) and angle.ndim == 0:
+        return _rotvec_to_matrix_one(axis * float(angle))
     k = np.zeros(np.broadcast_shapes(axis.shape[:-1], angle.shape) + (3, 3))
     x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
     k[..., 0, 1], k[..., 0, 2] = -z, y
@@ -90,6 +94,8 @@ def axis_angle_matrix(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle, radians) to matrix, shape (..., 3, 3)."""
     rotvec = np.asarray(rotvec, float)
+    if rotvec.shape == (3,):
+        return _rotvec_to_matrix_one(rotvec)
     angle = np.linalg.norm(rotvec, axis=-1)
     safe = np.where(angle[..., None] > 1e-12, rotvec, np.array([0.0, 0.0, 1.0]))
     return axis_angle_matrix(safe, np.where(angle > 1e-12, angle, 0.0))
@@ -100,8 +106,54 @@ def matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     r = np.asarray(r, float)
+    if r.shape == (3, 3):
+        return _matrix_to_rotvec_one(r)
     flat = r.reshape(-1, 3, 3)
     return Rotation.from_matrix(flat).as_rotvec().reshape(r.shape[:-2] + (3,))
+
+
+def _rotvec_to_matrix_one(v: np.ndarray) -> np.ndarray:
+    """rotvec_to_matrix of one (3,) vector in scalar arithmetic (the tracker calls it
+    ~100 times per frame; the array path costs ~30 us a call)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle <= 1e-12:
+        return np.eye(3)
+    x, y, z = x / angle, y / angle, z / angle
+    s, c1 = math.sin(angle), 1.0 - math.cos(angle)
+    return np.array(
+        [
+            [1.0 - c1 * (y * y + z * z), -s * z + c1 * x * y, s * y + c1 * x * z],
+            [s * z + c1 * x * y, 1.0 - c1 * (x * x + z * z), -s * x + c1 * y * z],
+            [-s * y + c1 * x * z, s * x + c1 * y * z, 1.0 - c1 * (x * x + y * y)],
+        ]
+    )
+
+
+def _matrix_to_rotvec_one(r: np.ndarray) -> np.ndarray:
+    """matrix_to_rotvec of one (3, 3) matrix: unit quaternion by the largest of its four
+    squared components (Shepperd 1978), then ``2 atan2(|v|, w) v / |v|`` with w >= 0, as
+    scipy's ``Rotation`` does (which costs ~130 us a call)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = r.tolist()
+    tr = m00 + m11 + m22
+    k = max((tr, 0), (m00, 1), (m11, 2), (m22, 3))[1]
+    if k == 0:
+        w, x, y, z = 1.0 + tr, m21 - m12, m02 - m20, m10 - m01
+    elif k == 1:
+        w, x, y, z = m21 - m12, 1.0 + 2.0 * m00 - tr, m01 + m10, m02 + m20
+    elif k == 2:
+        w, x, y, z = m02 - m20, m01 + m10, 1.0 + 2.0 * m11 - tr, m12 + m21
+    else:
+        w, x, y, z = m10 - m01, m02 + m20, m12 + m21, 1.0 + 2.0 * m22 - tr
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    sv = math.sqrt(x * x + y * y + z * z)
+    angle = 2.0 * math.atan2(sv, w)
+    # small angles: angle / sin(angle / 2) -> 2 + angle^2 / 12 (no division by ~0)
+    scale = 2.0 + angle * angle / 12.0 + 7.0 * angle**4 / 2880.0 if angle <= 1e-3 else angle / sv
+    return np.array([scale * x, scale * y, scale * z])
 
 
 def make_transform(r: np.ndarray, t: np.ndarray) -> np.ndarray:

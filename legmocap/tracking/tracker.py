@@ -22,7 +22,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -135,6 +135,7 @@ class Tracker:
         self._anchor: np.ndarray | None = None  # q of the trial's first good frame
         self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
         self._failures = 0
+        self._pelvis_seen = True  # the last good fit had pelvis data (pelvis_hold_inliers)
         self._initialised = False
         self._now = 0.0
 
@@ -241,8 +242,18 @@ class Tracker:
             from legmocap.tracking.complex import solve_complex
 
             return solve_complex(self.model, self.index, frame, q0, self.config, self.intrinsics)
-        return solve_lm(self.model, self.index, frame, q0, self.config, self.intrinsics, q_pred,
-                        q_anchor=self._anchor)  # fmt: skip
+        return solve_lm(self.model, self.index, frame, q0, self._solver_config(), self.intrinsics,
+                        q_pred, q_anchor=self._anchor)  # fmt: skip
+
+    def _solver_config(self) -> TrackConfig:
+        """The configuration of this frame's fit: the pelvis orientation is held harder while
+        the pelvis is not seen (``pelvis_hold_inliers``)."""
+        cfg = self.config
+        if self._pelvis_seen or cfg.pelvis_hold_inliers <= 0:
+            return cfg
+        w = cfg.pelvis_hold_weight
+        return replace(cfg, pelvis_prior_weight=max(w, cfg.pelvis_prior_weight),
+                       pelvis_tilt_prior_weight=max(w, cfg.pelvis_tilt_prior_weight))  # fmt: skip
 
     # -- one frame ----------------------------------------------------------------------
     def step(self, cloud) -> FrameFit:
@@ -284,6 +295,7 @@ class Tracker:
                 stats=res.stats,
             )
         self._good = (self._good + [(time_s, res.q.copy())])[-3:]
+        self._pelvis_seen = int(res.stats.segment_inliers[0]) >= self.config.pelvis_hold_inliers
         if self._anchor is None:
             self._anchor = res.q.copy()
         if status == "tracked":
