@@ -97,6 +97,8 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
     xm = np.zeros((n, 3))
     nw = np.zeros((n, 3))
     loc = np.zeros(3)
+    wx = np.zeros(3)
+    wn = np.zeros(3)
     for p in range(n):
         for s in range(nseg):
             # local coordinates: R^T (x - t)
@@ -129,8 +131,6 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
                 continue
             # facing test in the camera frame (camera at the origin)
             dot = 0.0
-            wx = np.zeros(3)
-            wn = np.zeros(3)
             for a in range(3):
                 vx = poses[s, a, 3]
                 vn = 0.0
