@@ -193,3 +193,21 @@ def test_unseen_pelvis_orientation_is_held(leg):
     assert seen._solver_config() is seen.config  # ~700 pelvis inliers: seen
     c = held._solver_config()
     assert c.pelvis_prior_weight == c.pelvis_tilt_prior_weight == cfg.pelvis_hold_weight
+
+
+def test_a_leg_segment_fitting_much_looser_than_recently_fails(leg):
+    """Every fit is held to the leg segments' recent RMS (twice their median + 1 mm): a
+    swing fitted loosely to a smeared shank is searched again, not kept."""
+    from types import SimpleNamespace
+
+    model, dense = leg
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    rms = lambda *mm: SimpleNamespace(segment_rmse_m=np.array([np.nan, *mm]) * 1e-3)  # noqa: E731
+    assert tracker._segments_like_recent(rms(9.0, 9.0, 9.0))  # no history yet: no check
+    tracker._segment_quality = [np.array([2.6, 2.5, 3.4]) * 1e-3] * 5
+    assert tracker._segments_like_recent(rms(3.0, 5.9, 7.5))
+    assert tracker._segments_like_recent(rms(3.0, np.nan, 3.0))  # a segment without data
+    assert not tracker._segments_like_recent(rms(3.0, 6.9, 3.0))
+    # and a sequence of good frames builds the history and passes it
+    fits, _ = track(model, dense, np.arange(8) / 30, noise_m=0.002, seed=4)
+    assert all(f.status == "tracked" for f in fits)

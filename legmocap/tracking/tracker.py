@@ -8,7 +8,8 @@
   also the temporal prior of the fit;
 * a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
   ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
-  inliers or an RMS above ``max_segment_rmse_m``, whose pelvis moved faster than
+  inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
+  tracked frames plus 1 mm: a smeared swing fitted loosely), whose pelvis moved faster than
   ``max_pelvis_speed_m_s`` or points down has collapsed: it is searched again, by the
   articulated grid search around the prediction (``chain_search.py``), then perturbations
   of the last good pose, then the global registration (at once after
@@ -57,6 +58,11 @@ QUALITY_MIN = 5
 RMSE_FACTOR = 1.5
 RMSE_SLACK_M = 0.0005
 COVERAGE_DROP = 0.25
+#: every fit (not only recovered ones): each leg segment's RMS at most SEGMENT_RMSE_FACTOR x
+#: its median over the recent tracked frames plus SEGMENT_RMSE_SLACK_M (realistic gait at
+#: 15 Hz: a swing frame with the shank at 6.9 mm against 2.3-2.9 was kept 50 mm wrong)
+SEGMENT_RMSE_FACTOR = 2.0
+SEGMENT_RMSE_SLACK_M = 0.001
 
 
 @dataclass(frozen=True)
@@ -134,6 +140,7 @@ class Tracker:
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
         self._anchor: np.ndarray | None = None  # q of the trial's first good frame
         self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
+        self._segment_quality: list[np.ndarray] = []  # (3,) leg segments' RMS of recent fits
         self._failures = 0
         self._pelvis_seen = True  # the last good fit had pelvis data (pelvis_hold_inliers)
         self._initialised = False
@@ -173,6 +180,8 @@ class Tracker:
             return False
         if strict and not self._like_recent(s):
             return False
+        if not self._segments_like_recent(s):
+            return False
         return bool(
             np.all(np.isfinite(res.q))
             and s.inlier_ratio >= self.config.min_inlier_ratio
@@ -193,6 +202,17 @@ class Tracker:
             s.rmse_m <= RMSE_FACTOR * rmse + RMSE_SLACK_M
             and s.inlier_ratio >= cover - COVERAGE_DROP
         )
+
+    def _segments_like_recent(self, s) -> bool:
+        """Every leg segment with data fits about as tightly as it did on the recent tracked
+        frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M."""
+        if len(self._segment_quality) < QUALITY_MIN:
+            return True
+        ref = np.nanmedian(np.array(self._segment_quality), axis=0)
+        rms = np.asarray(s.segment_rmse_m, float)[1:]
+        limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
+        checked = np.isfinite(rms) & np.isfinite(limit)
+        return bool(np.all(rms[checked] <= limit[checked]))
 
     def _segments_ok(self, s) -> bool:
         """Per-segment fit: every leg segment (thigh, shank, foot) has data of its own, and
@@ -299,6 +319,9 @@ class Tracker:
         if self._anchor is None:
             self._anchor = res.q.copy()
         if status == "tracked":
+            self._segment_quality = (
+                self._segment_quality + [np.asarray(res.stats.segment_rmse_m, float)[1:]]
+            )[-QUALITY_FRAMES:]
             self._quality = (self._quality + [(res.stats.rmse_m, res.stats.inlier_ratio)])[
                 -QUALITY_FRAMES:
             ]
