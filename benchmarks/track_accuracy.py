@@ -19,6 +19,7 @@ Usage::
 
     .venv/bin/python benchmarks/track_accuracy.py [--quick] [--effects] [--solver lm|complex]
         [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic] [--ablation]
+        [--seed N] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -131,6 +132,7 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
         clouds.append((i, proc.process(depth, float(sim.times_s[i]))))
         t_proc += time.process_time() - t0
     tag = f"{motion}/{size}/{level}" + "".join(f"+{k}" for k in (overrides or {}))
+    tag += f"/seed{seed}" if seed else ""
     return SimulatedCase(tag, model, clouds, set(int(z) for z in sim.zero), len(sim), dropped,
                          sim.truth(), sim.intrinsics, proc.floor_plane,
                          1e3 * t_proc / max(len(clouds), 1), fps,
@@ -145,8 +147,9 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
     from pathlib import Path
 
     fps = kw.get("fps") or LEVEL_FPS.get(level, 30.0)
-    key = f"v3-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-" + "-".join(
-        kw.get("overrides") or {}
+    key = (
+        f"v3-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
+        + "-".join(kw.get("overrides") or {})
     )
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
@@ -342,13 +345,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--effect-case", default="flex90/medium")
     ap.add_argument("--ablation", action="store_true", help="tracker options on --effect-case")
     ap.add_argument("--cache", default=None, help="directory to keep simulated cases in")
+    ap.add_argument("--seed", type=int, default=0, help="simulation seed (landmark draw, noise)")
     args = ap.parse_args(argv)
     dur = 1.5 if args.quick else None
     summary = []
     for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
             for case in args.cases.split(","):
-                sc = cached_case(args.cache, case, size, level, duration_s=dur)
+                sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed)
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
                 summary.append((r.name, print_case(r, level)))
                 rms, mean = placement_floor(sc)
