@@ -230,6 +230,11 @@ class TrackConfig:
     pelvis_hold_weight: float = _opt(
         1.5, "pull of the pelvis orientation toward its prediction while it is not seen", ge=0
     )
+    pelvis_hold_max_hip_flexion_deg: float = _opt(
+        45.0,
+        "no hold while the hip is flexed beyond this: the pelvis is then hidden behind the "
+        "thigh and tilts with the movement (lumbo-pelvic rhythm)",
+    )
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
     )

@@ -193,6 +193,14 @@ def test_unseen_pelvis_orientation_is_held(leg):
     assert seen._solver_config() is seen.config  # ~700 pelvis inliers: seen
     c = held._solver_config()
     assert c.pelvis_prior_weight == c.pelvis_tilt_prior_weight == cfg.pelvis_hold_weight
+    # behind a thigh flexed past pelvis_hold_max_hip_flexion_deg the pelvis is not held: it
+    # tilts with the movement
+    for k in range(1, 6):
+        q = pose(model, (30 + 7 * k, 0, 0), 40)
+        cloud = render_cloud(model, dense, q, time_s=0.2 + k / 30, noise_m=0.002, rng=rng)
+        assert held.step(cloud).tracked
+    assert np.degrees(held._good[-1][1][6]) > cfg.pelvis_hold_max_hip_flexion_deg
+    assert held._solver_config() is held.config
 
 
 def test_a_leg_segment_fitting_much_looser_than_recently_fails(leg):

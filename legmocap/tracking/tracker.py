@@ -142,7 +142,8 @@ class Tracker:
         self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
         self._segment_quality: list[np.ndarray] = []  # (3,) leg segments' RMS of recent fits
         self._failures = 0
-        self._pelvis_seen = True  # the last good fit had pelvis data (pelvis_hold_inliers)
+        #: the last good fit had pelvis data, or the pelvis was behind a flexed thigh
+        self._pelvis_seen = True
         self._initialised = False
         self._now = 0.0
 
@@ -315,7 +316,10 @@ class Tracker:
                 stats=res.stats,
             )
         self._good = (self._good + [(time_s, res.q.copy())])[-3:]
-        self._pelvis_seen = int(res.stats.segment_inliers[0]) >= self.config.pelvis_hold_inliers
+        self._pelvis_seen = bool(
+            int(res.stats.segment_inliers[0]) >= self.config.pelvis_hold_inliers
+            or np.degrees(res.q[6]) > self.config.pelvis_hold_max_hip_flexion_deg
+        )
         if self._anchor is None:
             self._anchor = res.q.copy()
         if status == "tracked":
