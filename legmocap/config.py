@@ -234,6 +234,8 @@ class TrackConfig:
         45.0,
         "no hold while the hip is flexed beyond this: the pelvis is then hidden behind the "
         "thigh and tilts with the movement (lumbo-pelvic rhythm)",
+        ge=0,
+        le=180,
     )
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
