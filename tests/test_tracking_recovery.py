@@ -16,6 +16,7 @@ from legmocap.tracking import FrameFit, Tracker
 from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
 from legmocap.tracking.closest import model_index
 from legmocap.tracking.complex import full_to_q, q_to_full
+from legmocap.tracking.lm import FitStats
 from legmocap.tracking.terms import correspondences
 
 #: the synthetic camera is upright: up is camera -y
@@ -212,7 +213,8 @@ def test_a_leg_segment_fitting_much_looser_than_recently_fails(leg):
     tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
     rms = lambda *mm: SimpleNamespace(segment_rmse_m=np.array([np.nan, *mm]) * 1e-3)  # noqa: E731
     assert tracker._segments_like_recent(rms(9.0, 9.0, 9.0))  # no history yet: no check
-    tracker._segment_quality = [np.array([2.6, 2.5, 3.4]) * 1e-3] * 5
+    recent = FitStats(0.0027, 0.86, np.array([3.5, 2.6, 2.5, 3.4]) * 1e-3, np.full(4, 100))
+    tracker._recent = [recent] * 5
     assert tracker._segments_like_recent(rms(3.0, 5.9, 7.5))
     assert tracker._segments_like_recent(rms(3.0, np.nan, 3.0))  # a segment without data
     assert not tracker._segments_like_recent(rms(3.0, 6.9, 3.0))

@@ -148,7 +148,8 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))
     assert not tracker._ok(fit(q, inliers=(0, 400, 300, 60)), pelvis_count=True)
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60)), strict=True)
-    tracker._quality = [(0.0027, 0.86)] * 10  # the recent good frames
+    recent = FitStats(0.0027, 0.86, np.full(4, 0.003), np.array([20, 400, 300, 60]))
+    tracker._recent = [recent] * 10  # the recent good frames
 
     def loose(rmse_m, coverage):
         stats = FitStats(rmse_m, coverage, np.full(4, 0.003), np.array([20, 400, 300, 60]))

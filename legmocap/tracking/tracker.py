@@ -36,7 +36,7 @@ from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import model_index
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
-from legmocap.tracking.lm import SolveResult, solve_lm
+from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
 from legmocap.tracking.terms import frame_data
 
 __all__ = ["FrameFit", "Tracker", "STATUSES"]
@@ -139,11 +139,10 @@ class Tracker:
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
         self._anchor: np.ndarray | None = None  # q of the trial's first good frame
-        self._quality: list[tuple[float, float]] = []  # (rmse_m, coverage) of recent good fits
-        self._segment_quality: list[np.ndarray] = []  # (3,) leg segments' RMS of recent fits
+        self._recent: list[FitStats] = []  # stats of the last QUALITY_FRAMES tracked fits
         self._failures = 0
-        #: the last good fit had pelvis data, or the pelvis was behind a flexed thigh
-        self._pelvis_seen = True
+        #: the last good fit saw (almost) no pelvis, with the thigh not flexed in front of it
+        self._hold_pelvis = False
         self._initialised = False
         self._now = 0.0
 
@@ -196,9 +195,10 @@ class Tracker:
         """A fit about as tight as the median of the last good frames (once there are
         QUALITY_MIN of them): RMS at most RMSE_FACTOR x theirs plus RMSE_SLACK_M, coverage at
         least theirs minus COVERAGE_DROP."""
-        if len(self._quality) < QUALITY_MIN:
+        if len(self._recent) < QUALITY_MIN:
             return True
-        rmse, cover = np.median(np.array(self._quality), axis=0)
+        rmse = np.median([f.rmse_m for f in self._recent])
+        cover = np.median([f.inlier_ratio for f in self._recent])
         return bool(
             s.rmse_m <= RMSE_FACTOR * rmse + RMSE_SLACK_M
             and s.inlier_ratio >= cover - COVERAGE_DROP
@@ -207,9 +207,9 @@ class Tracker:
     def _segments_like_recent(self, s) -> bool:
         """Every leg segment with data fits about as tightly as it did on the recent tracked
         frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M."""
-        if len(self._segment_quality) < QUALITY_MIN:
+        if len(self._recent) < QUALITY_MIN:
             return True
-        ref = np.nanmedian(np.array(self._segment_quality), axis=0)
+        ref = np.nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent], axis=0)
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
         checked = np.isfinite(rms) & np.isfinite(limit)
@@ -270,7 +270,7 @@ class Tracker:
         """The configuration of this frame's fit: the pelvis orientation is held harder while
         the pelvis is not seen (``pelvis_hold_inliers``)."""
         cfg = self.config
-        if self._pelvis_seen or cfg.pelvis_hold_inliers <= 0:
+        if not self._hold_pelvis:
             return cfg
         w = cfg.pelvis_hold_weight
         return replace(cfg, pelvis_prior_weight=max(w, cfg.pelvis_prior_weight),
@@ -316,19 +316,14 @@ class Tracker:
                 stats=res.stats,
             )
         self._good = (self._good + [(time_s, res.q.copy())])[-3:]
-        self._pelvis_seen = bool(
-            int(res.stats.segment_inliers[0]) >= self.config.pelvis_hold_inliers
-            or np.degrees(res.q[6]) > self.config.pelvis_hold_max_hip_flexion_deg
+        self._hold_pelvis = bool(
+            int(res.stats.segment_inliers[0]) < self.config.pelvis_hold_inliers
+            and np.degrees(res.q[6]) <= self.config.pelvis_hold_max_hip_flexion_deg
         )
         if self._anchor is None:
             self._anchor = res.q.copy()
         if status == "tracked":
-            self._segment_quality = (
-                self._segment_quality + [np.asarray(res.stats.segment_rmse_m, float)[1:]]
-            )[-QUALITY_FRAMES:]
-            self._quality = (self._quality + [(res.stats.rmse_m, res.stats.inlier_ratio)])[
-                -QUALITY_FRAMES:
-            ]
+            self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
         return self._fit(res, status, time_s, keep_q=True)
 
     def _recover(self, frame, q_pred) -> tuple[SolveResult, bool]:
