@@ -198,7 +198,7 @@ class TrackConfig:
         "huber", "robust kernel of the residuals", choices=("none", "huber", "cauchy", "tukey")
     )
     robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
-    point_to_plane_weight: float = _opt(0.9, "share of point-to-plane in the residual", ge=0, le=1)
+    point_to_plane_weight: float = _opt(1.0, "share of point-to-plane in the residual", ge=0, le=1)
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
