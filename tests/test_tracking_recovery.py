@@ -144,6 +144,41 @@ def test_compiled_closest_points_agree_with_kdtree(leg):
     assert np.all(d1[both] >= d2[both] - 1e-12)  # the k-d tree is exact
 
 
+def test_nearest_silhouette_pixels_are_exact():
+    """The per-point search of the silhouette term finds pixels exactly as near as a
+    Euclidean distance transform of the mask does, and ties pull symmetrically."""
+    from scipy import ndimage
+
+    from legmocap.tracking.kernels import nearest_set_pixels
+
+    rng = np.random.default_rng(3)
+    mask = np.zeros((120, 160), bool)
+    mask[30:70, 50:90] = True
+    mask[rng.integers(0, 120, 40), rng.integers(0, 160, 40)] = True  # isolated pixels
+    mask[50:55, 60:70] = False  # a hole
+    mask[:12, :12] = False  # a corner with nothing set
+    rows, cols = rng.integers(0, 120, 500), rng.integers(0, 160, 500)
+    bounds = (0, 120, 0, 160)
+    r, c = nearest_set_pixels(mask, rows, cols, bounds)
+    sr, sc = np.nonzero(mask)
+    d2 = (sr[None, :] - rows[:, None]) ** 2 + (sc[None, :] - cols[:, None]) ** 2
+    nearest = d2 == d2.min(axis=1, keepdims=True)  # brute force, ties included
+    n = nearest.sum(axis=1)
+    np.testing.assert_allclose(r, (nearest * sr).sum(axis=1) / n, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c, (nearest * sc).sum(axis=1) / n, rtol=0, atol=1e-12)
+    edt = ndimage.distance_transform_edt(~mask)  # the distance is the transform's
+    np.testing.assert_array_equal(d2.min(axis=1), np.round(edt[rows, cols] ** 2))
+    assert (n > 1).any()
+    # two set pixels equally near: their mean, a pull straight along the symmetry axis
+    two = np.zeros((20, 20), bool)
+    two[5, 8] = two[5, 12] = True
+    r, c = nearest_set_pixels(two, np.array([9]), np.array([10]), (0, 20, 0, 20))
+    assert (r[0], c[0]) == (5.0, 10.0)
+    # searched within the bounds only; nothing set there -> NaN
+    r, c = nearest_set_pixels(mask, np.array([5]), np.array([5]), (0, 10, 0, 10))
+    assert np.isnan(r[0]) and np.isnan(c[0])
+
+
 def test_full_coordinates_round_trip(leg):
     model, _ = leg
     q = motion(model, 0.4)

@@ -284,8 +284,7 @@ def _thinned(frame: FrameData, n: int) -> FrameData:
         frame.n_points_total,
         frame.depth_m,
         frame.foreground,
-        frame.nearest_fg,
-        frame.crop_origin,
+        frame.crop,
     )
 
 

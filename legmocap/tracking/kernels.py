@@ -7,7 +7,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["PackedIndex", "pack_index", "correspond_all", "accumulate_rows", "nearest_from_cell"]
+__all__ = [
+    "PackedIndex",
+    "pack_index",
+    "correspond_all",
+    "accumulate_rows",
+    "nearest_from_cell",
+    "nearest_set_pixels",
+]
 
 FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3], np.int64)
 
@@ -186,3 +193,50 @@ def accumulate_rows(x, seg, D, r, w, axes, centres, first, H, g):  # pragma: no 
             for j in range(i, 11):
                 H[i, j] += ri * row[j]
     return H, g
+
+
+@numba.njit(cache=True)
+def nearest_set_pixels(mask, rows, cols, bounds):  # pragma: no cover (compiled)
+    """For each query pixel (rows[i], cols[i]), the nearest set pixel of ``mask`` (H, W)
+    bool by Euclidean distance, searched within ``bounds`` (r0, r1, c0, c1) (half-open):
+    returns (row (n,), col (n,)) float64, the mean position of the set pixels at the
+    smallest distance (so that ties pull symmetrically), NaN where none is set.
+
+    Squares of growing Chebyshev radius around the query are scanned until the radius
+    exceeds the best distance found: the distance is exact (as a Euclidean distance
+    transform of the mask). A frame has tens of such queries per iteration, so this costs
+    microseconds where a distance transform of the silhouette's crop cost ~3 ms per frame.
+    """
+    r0, r1, c0, c1 = bounds
+    n = len(rows)
+    out_r = np.full(n, np.nan)
+    out_c = np.full(n, np.nan)
+    max_rad = max(r1 - r0, c1 - c0)
+    for i in range(n):
+        qr, qc = rows[i], cols[i]
+        best = np.int64(1) << 62
+        sr, sc, cnt = 0, 0, 0
+        for rad in range(max_rad + 1):
+            if rad * rad > best:
+                break
+            for dr in range(-rad, rad + 1):
+                r = qr + dr
+                if r < r0 or r >= r1:
+                    continue
+                step = 1 if (dr == -rad or dr == rad) else 2 * rad
+                dc = -rad
+                while dc <= rad:
+                    c = qc + dc
+                    if c0 <= c < c1 and mask[r, c]:
+                        d2 = dr * dr + dc * dc
+                        if d2 < best:
+                            best, sr, sc, cnt = d2, r, c, 1
+                        elif d2 == best:
+                            sr += r
+                            sc += c
+                            cnt += 1
+                    dc += step
+        if cnt:
+            out_r[i] = sr / cnt
+            out_c[i] = sc / cnt
+    return out_r, out_c

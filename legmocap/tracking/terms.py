@@ -8,8 +8,8 @@
   are checked against the observed depth image. A model point in front of the observed
   foreground surface is pushed back along the ray (Ganapathi et al. 2012, free space); a
   model point that projects onto background (observed depth behind it) is pulled in the
-  image plane toward the nearest foreground pixel through a distance transform of the
-  silhouette (the 2D registration term of Tagliasacchi et al. 2015).
+  image plane toward the nearest foreground pixel (exact Euclidean nearest, searched per
+  point; the 2D registration term of Tagliasacchi et al. 2015).
 * priors: constant-velocity temporal prior and soft joint limits on q.
 
 Terms return the normal equations (H (11, 11), g (11,)) of their weighted rows in the
@@ -22,14 +22,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.tracking.chain import ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
-from legmocap.tracking.kernels import FIRST_SEGMENT, accumulate_rows, correspond_all
+from legmocap.tracking.kernels import (
+    FIRST_SEGMENT,
+    accumulate_rows,
+    correspond_all,
+    nearest_set_pixels,
+)
 
 __all__ = [
     "JOINT_LIMITS_RAD",
@@ -50,6 +54,8 @@ JOINT_LIMITS_RAD = np.radians(
 LEVER_M = 0.1
 #: the coverage counts of a frame without a depth image (explained, tested per segment)
 _NO_COVER = (np.zeros(4, np.int64), np.zeros(4, np.int64))
+#: the silhouette term acts within the foreground's bounding box grown by this (pixels)
+SILHOUETTE_MARGIN_PX = 40
 
 
 @dataclass(frozen=True)
@@ -57,22 +63,21 @@ class FrameData:
     """One frame prepared for the solver.
 
     points : (n, 3) subsampled data points (camera frame); depth_m, foreground : (H, W) or
-    None; nearest_fg : (2, h, w) row/column of the nearest foreground pixel in the crop
-    starting at ``crop_origin`` (row, col), or None.
+    None; crop : (r0, r1, c0, c1) the image region of the silhouette term (the foreground's
+    bounding box grown by ``SILHOUETTE_MARGIN_PX``; half-open), or None.
     """
 
     points: np.ndarray
     n_points_total: int
     depth_m: np.ndarray | None
     foreground: np.ndarray | None
-    nearest_fg: np.ndarray | None
-    crop_origin: tuple[int, int]
+    crop: tuple[int, int, int, int] | None
 
 
 def frame_data(
     cloud, config: TrackConfig, rng: np.random.Generator, max_points: int | None = None
 ) -> FrameData:
-    """Subsample the cloud and precompute the silhouette distance transform."""
+    """Subsample the cloud and find the silhouette term's image region."""
     pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     n_total = len(pts)
@@ -81,18 +86,19 @@ def frame_data(
         pts = pts[np.sort(rng.choice(n_total, size=limit, replace=False))]
     depth = getattr(cloud, "depth_m", None)
     fg = getattr(cloud, "foreground", None)
-    nearest = None
-    origin = (0, 0)
+    crop = None
     if depth is not None and fg is not None and np.any(fg):
-        fg = np.asarray(fg, bool)
+        fg = np.ascontiguousarray(fg, bool)
         rows = np.flatnonzero(fg.any(axis=1))
         cols = np.flatnonzero(fg.any(axis=0))
-        m = 40
-        r0, r1 = max(rows[0] - m, 0), min(rows[-1] + m + 1, fg.shape[0])
-        c0, c1 = max(cols[0] - m, 0), min(cols[-1] + m + 1, fg.shape[1])
-        _, nearest = ndimage.distance_transform_edt(~fg[r0:r1, c0:c1], return_indices=True)
-        origin = (int(r0), int(c0))
-    return FrameData(pts, n_total, depth, fg, nearest, origin)
+        m = SILHOUETTE_MARGIN_PX
+        crop = (
+            int(max(rows[0] - m, 0)),
+            int(min(rows[-1] + m + 1, fg.shape[0])),
+            int(max(cols[0] - m, 0)),
+            int(min(cols[-1] + m + 1, fg.shape[1])),
+        )
+    return FrameData(pts, n_total, depth, fg, crop)
 
 
 def robust_weights(r: np.ndarray, kernel: str, scale: float) -> np.ndarray:
@@ -273,18 +279,16 @@ def model_to_data(
         rs_.append(z[front] - (d[front] - tau))
     # (b) over the background (observed depth behind the point): toward the silhouette
     free = ~fg & (d > 0) & (d > z + tau)
-    if free.any() and frame.nearest_fg is not None:
-        r0, c0 = frame.crop_origin
-        h, w = frame.nearest_fg.shape[1:]
-        rr = vi[free] - r0
-        cc = ui[free] - c0
-        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-        tr = np.where(ok, frame.nearest_fg[0, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 0)
-        tc = np.where(ok, frame.nearest_fg[1, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 0)
+    if free.any() and frame.crop is not None:
+        r0, r1, c0, c1 = frame.crop
+        rr = vi[free]
+        cc = ui[free]
+        ok = (rr >= r0) & (rr < r1) & (cc >= c0) & (cc < c1)
+        tr, tc = nearest_set_pixels(frame.foreground, rr[ok], cc[ok], frame.crop)
         xf = x[free][ok]
         zf = z[free][ok]
-        du = (u[free][ok] - (tc[ok] + c0)) * zf / intrinsics.fx
-        dv = (v[free][ok] - (tr[ok] + r0)) * zf / intrinsics.fy
+        du = (u[free][ok] - tc) * zf / intrinsics.fx
+        dv = (v[free][ok] - tr) * zf / intrinsics.fy
         one = np.ones(len(xf))
         zero = np.zeros(len(xf))
         for Dd, rr_ in (
