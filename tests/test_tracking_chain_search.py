@@ -52,7 +52,7 @@ def test_without_a_depth_image_there_are_no_hypotheses(leg):
     cfg = TrackConfig()
     cloud = render_cloud(model, dense, pose(model), noise_m=0.0)
     frame = frame_data(cloud, cfg, np.random.default_rng(0))
-    frame = type(frame)(frame.points, frame.n_points_total, None, None, None, (0, 0))
+    frame = type(frame)(frame.points, frame.n_points_total, None, None, None)
     index = model_index(model, model_samples=cfg.model_samples)
     assert chain_hypotheses(model, index, frame, INTRINSICS, pose(model)) == []
 
