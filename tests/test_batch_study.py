@@ -15,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -263,22 +264,31 @@ def test_killed_worker_and_corrupted_session(study, simulated, serial_out, clien
     manifest = _write_manifest(folder, "study_s04.toml", entries)
 
     killed: list[tuple[str, list[str]]] = []
+    stop = threading.Event()
 
-    def kill_a_busy_worker(outcome):
-        if killed:
-            return
-        busy = {w: [str(k) for k in keys] for w, keys in client.processing().items() if keys}
-        if not busy:
-            return
-        pids = client.run(os.getpid)
-        worker = next((w for w, k in busy.items() if any("trial-" in x for x in k)), None)
-        worker = worker or next(iter(busy))
-        os.kill(pids[worker], signal.SIGKILL)
-        killed.append((worker, busy[worker]))
+    def kill_a_worker_tracking_a_trial():
+        # watch the scheduler (a trial takes seconds, the poll milliseconds) and kill the
+        # first worker seen tracking a trial, whenever that happens
+        while not stop.is_set() and not killed:
+            busy = {w: [str(k) for k in keys] for w, keys in client.processing().items()}
+            worker = next((w for w, k in busy.items() if any("trial-" in x for x in k)), None)
+            if worker is not None:
+                pids = client.run(os.getpid)
+                if worker in pids:
+                    os.kill(pids[worker], signal.SIGKILL)
+                    killed.append((worker, busy[worker]))
+                    return
+            time.sleep(0.005)
 
+    watcher = threading.Thread(target=kill_a_worker_tracking_a_trial, daemon=True)
+    watcher.start()
     out = tmp_path / "out"
-    outcomes = run_study(read_manifest(manifest), out, client=client, progress=kill_a_busy_worker)
-    assert killed, "no worker was busy when the first trial finished"
+    try:
+        outcomes = run_study(read_manifest(manifest), out, client=client)
+    finally:
+        stop.set()
+        watcher.join(timeout=10)
+    assert killed, "no worker was seen tracking a trial"
     status = {o.trial: o for o in outcomes}
     bad = status.pop(f"S04/{TRIAL}")
     assert bad.status == "failed"
