@@ -15,10 +15,8 @@ import numpy as np
 
 from legmocap.geometry.camera import KINECT_V2_DEPTH, CameraIntrinsics
 from legmocap.geometry.rotations import (
-    euler_zxy,
     invert_transform,
     make_transform,
-    matrix_to_rotvec,
     rot_y,
     transform_points,
     unit,
@@ -36,6 +34,7 @@ from legmocap.models.articulated import (
     forward_kinematics,
     marker_positions,
 )
+from legmocap.models.build import kinematic_chain
 
 try:  # E1's dataclasses when they exist
     from legmocap.formats.result_file import Result, TrialResult  # type: ignore
@@ -149,35 +148,8 @@ def make_model(seed: int = 0, n_points: int = 800) -> ArticulatedModel:
                 T_scan_segment=T[name],
             )
         )
-    Tp, Tt, Ts, Tf = (T[k] for k in ("pelvis", "thigh", "shank", "foot"))
-    R0_ts = Tt[:3, :3].T @ Ts[:3, :3]
-    R0_sf = Ts[:3, :3].T @ Tf[:3, :3]
-    knee_ref = -float(euler_zxy(R0_ts)[0])
-    ankle_ref = float(euler_zxy(R0_sf)[0])
-    hip = euler_zxy(Tp[:3, :3].T @ Tt[:3, :3])
-    q_scan = np.concatenate(
-        [Tp[:3, 3], matrix_to_rotvec(Tp[:3, :3]), np.array(hip, float), [knee_ref, ankle_ref]]
-    )
-
-    def loc(seg, p):
-        return transform_points(invert_transform(T[seg]), p[None])[0]
-
     return ArticulatedModel(
-        segments=tuple(segments),
-        hip_in_pelvis_m=loc("pelvis", hjc),
-        hip_in_thigh_m=loc("thigh", hjc),
-        knee_in_thigh_m=loc("thigh", kjc),
-        knee_in_shank_m=loc("shank", kjc),
-        knee_axis_thigh=unit(Tt[:3, :3].T @ (lm["RKNE"] - lm["RKNM"])),
-        ankle_in_shank_m=loc("shank", ajc),
-        ankle_in_foot_m=loc("foot", ajc),
-        ankle_axis_shank=unit(Ts[:3, :3].T @ (lm["RANK"] - lm["RANM"])),
-        R0_thigh_shank=R0_ts,
-        R0_shank_foot=R0_sf,
-        knee_ref_rad=knee_ref,
-        ankle_ref_rad=ankle_ref,
-        q_scan=q_scan,
-        subject_id="synthetic",
+        segments=tuple(segments), subject_id="synthetic", **kinematic_chain(lm, centres, T)
     )
 
 

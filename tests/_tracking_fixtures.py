@@ -15,7 +15,6 @@ import numpy as np
 
 from legmocap.geometry.camera import KINECT_V2_DEPTH, CameraIntrinsics
 from legmocap.geometry.rotations import (
-    euler_zxy,
     invert_transform,
     make_transform,
     matrix_to_rotvec,
@@ -25,6 +24,7 @@ from legmocap.geometry.rotations import (
 from legmocap.kinematics.angles import segment_frames
 from legmocap.kinematics.landmarks import harrington_rhjc
 from legmocap.models.articulated import ArticulatedModel, CutPlane, Segment, forward_kinematics
+from legmocap.models.build import kinematic_chain
 
 try:  # E1's ProcessedCloud when it exists; the tracker only reads these five fields
     from legmocap.preprocess.cloud import ProcessedCloud  # type: ignore
@@ -202,35 +202,11 @@ def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
                 cut_planes=tuple(cuts),
             )
         )
-    Tp, Tt, Ts, Tf = (T[k] for k in ("pelvis", "thigh", "shank", "foot"))
-    R0_ts = Tt[:3, :3].T @ Ts[:3, :3]
-    R0_sf = Ts[:3, :3].T @ Tf[:3, :3]
-    knee_ref = -float(euler_zxy(R0_ts)[0])
-    ankle_ref = float(euler_zxy(R0_sf)[0])
-    hip = euler_zxy(Tp[:3, :3].T @ Tt[:3, :3])
-    q_scan = np.concatenate(
-        [Tp[:3, 3], matrix_to_rotvec(Tp[:3, :3]), np.array(hip, float), [knee_ref, ankle_ref]]
-    )
-
-    def loc(seg, p):
-        return _tp(invert_transform(T[seg]), p)
-
+    centres = {"RHJC": hjc, "RKJC": kjc, "RAJC": ajc}
     model = ArticulatedModel(
         segments=tuple(segments),
-        hip_in_pelvis_m=loc("pelvis", hjc),
-        hip_in_thigh_m=loc("thigh", hjc),
-        knee_in_thigh_m=loc("thigh", kjc),
-        knee_in_shank_m=loc("shank", kjc),
-        knee_axis_thigh=unit(Tt[:3, :3].T @ (lm_c["RKNE"] - lm_c["RKNM"])),
-        ankle_in_shank_m=loc("shank", ajc),
-        ankle_in_foot_m=loc("foot", ajc),
-        ankle_axis_shank=unit(Ts[:3, :3].T @ (lm_c["RANK"] - lm_c["RANM"])),
-        R0_thigh_shank=R0_ts,
-        R0_shank_foot=R0_sf,
-        knee_ref_rad=knee_ref,
-        ankle_ref_rad=ankle_ref,
-        q_scan=q_scan,
         subject_id=f"synthetic-{scale:g}",
+        **kinematic_chain(lm_c, centres, T),
     )
     return model, dense
 

@@ -56,7 +56,7 @@ from legmocap.models.segmentation import (
     voxel_average,
 )
 
-__all__ = ["build_model", "estimate_normals", "scan_labels"]
+__all__ = ["build_model", "estimate_normals", "kinematic_chain", "scan_labels"]
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +209,7 @@ def build_model(
         )
     check_segment_points(voxel_counts, config)
 
-    chain = _kinematic_chain(lm, centres, poses)
+    chain = kinematic_chain(lm, centres, poses)
     provenance = {
         "builder": "legmocap.models.build",
         "hip_plane": "RPER" if "RPER" in lm else "default",
@@ -224,10 +224,13 @@ def build_model(
     )
 
 
-def _kinematic_chain(
+def kinematic_chain(
     lm: dict[str, np.ndarray], centres: dict[str, np.ndarray], poses: dict[str, np.ndarray]
 ) -> dict:
-    """Joint centres in both frames, hinge axes, reference rotations and q_scan."""
+    """The chain fields of an ArticulatedModel (joint centres in both frames, hinge axes,
+    reference rotations and coordinates, q_scan) from the scan-frame landmarks lm (name ->
+    (3,): RKNE, RKNM, RANK, RANM used), joint centres (RHJC, RKJC, RAJC -> (3,)) and
+    segment poses (pelvis, thigh, shank, foot -> (4, 4) segment frame in the scan frame)."""
     T_p, T_t, T_s, T_f = (poses[n] for n in SEGMENTS)
 
     def local(T: np.ndarray, x: np.ndarray) -> np.ndarray:
