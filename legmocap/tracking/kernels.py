@@ -1,6 +1,7 @@
-"""Compiled inner loops of the articulated solver (numba): closest points over all segments
-and the accumulation of the normal equations. Same arithmetic as the numpy reference in
-``terms.py`` / ``chain.py``; tests compare them."""
+"""Compiled inner loops of the articulated solver (numba): closest points over all segments,
+the accumulation of the normal equations (same arithmetic as the numpy reference in
+``terms.py`` / ``chain.py``; tests compare them) and the silhouette term's nearest
+foreground pixels (tested against brute force)."""
 
 from __future__ import annotations
 

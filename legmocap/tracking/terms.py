@@ -285,6 +285,9 @@ def model_to_data(
         cc = ui[free]
         ok = (rr >= r0) & (rr < r1) & (cc >= c0) & (cc < c1)
         tr, tc = nearest_set_pixels(frame.foreground, rr[ok], cc[ok], frame.crop)
+        found = np.isfinite(tr)  # always, as the crop holds the whole foreground
+        ok[ok] = found
+        tr, tc = tr[found], tc[found]
         xf = x[free][ok]
         zf = z[free][ok]
         du = (u[free][ok] - tc) * zf / intrinsics.fx
