@@ -200,6 +200,12 @@ class TrackConfig:
     robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
     point_to_plane_weight: float = _opt(1.0, "share of point-to-plane in the residual", ge=0, le=1)
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
+    hip_taper_m: float = _opt(
+        0.0,
+        "data matched to model points nearer the hip plane than this weigh by their distance "
+        "to it / this (the skin there moves with both segments; 0: off)",
+        ge=0,
+    )
     free_space_weight: float = _opt(0.5, "penalty of model points in front of the data", ge=0)
     temporal_prior_weight: float = _opt(0.005, "pull toward the predicted pose", ge=0)
     prior_robust_scale_m: float = _opt(

@@ -128,9 +128,26 @@ class ModelIndex:
     segments: list[SegmentIndex]
     sample_idx: list[np.ndarray]
     packed: object = None  # kernels.PackedIndex of the grid method
+    #: (n_model_points,) weight of the data matched to each model point (global indices,
+    #: segments in order): the hip taper, 1 elsewhere
+    point_weights: np.ndarray | None = None
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}
+
+
+def _hip_taper(model: ArticulatedModel, taper_m: float) -> np.ndarray:
+    """Per model point (global index): min(1, distance to the hip plane / taper_m)."""
+    out = []
+    for seg in model.segments:
+        w = np.ones(len(seg.points_m))
+        if taper_m > 0:
+            for cut in seg.cut_planes:
+                if {seg.name, cut.neighbour} == {"pelvis", "thigh"}:
+                    d = cut.offset_m - np.asarray(seg.points_m, float) @ cut.normal
+                    w = np.minimum(w, np.clip(d / taper_m, 0.0, 1.0))
+        out.append(w)
+    return np.concatenate(out)
 
 
 def model_index(
@@ -141,9 +158,14 @@ def model_index(
     margin_m: float = 0.05,
     n_candidates: int = 4,
     model_samples: int = 250,
+    hip_taper_m: float = 0.0,
 ) -> ModelIndex:
-    """Build (or reuse, for the same model object and options) the model's closest-point index."""
-    key = (id(model), method, cell_m, margin_m, n_candidates, model_samples)
+    """Build (or reuse, for the same model object and options) the model's closest-point index.
+
+    hip_taper_m : model points of the pelvis and thigh nearer the hip transition plane than
+    this get the weight distance / hip_taper_m (0: every weight 1).
+    """
+    key = (id(model), method, cell_m, margin_m, n_candidates, model_samples, hip_taper_m)
     hit = _CACHE.get(key)
     if hit is not None and hit[0]() is model:
         return hit[1]
@@ -166,7 +188,7 @@ def model_index(
         from legmocap.tracking.kernels import pack_index
 
         packed = pack_index(segs)
-    index = ModelIndex(segs, samples, packed)
+    index = ModelIndex(segs, samples, packed, _hip_taper(model, hip_taper_m))
     for k in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
         del _CACHE[k]
     _CACHE[key] = (weakref.ref(model), index)

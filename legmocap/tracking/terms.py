@@ -141,8 +141,8 @@ def normal_equations(H: np.ndarray) -> np.ndarray:
 def correspondences(
     state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per data point: segment (-1 none), model point index, distance, world model point
-    and normal (camera frame)."""
+    """Per data point: segment (-1 none), model point index (over all segments, in order),
+    distance, world model point and normal (camera frame)."""
     if index.packed is not None:
         pk = index.packed
         return correspond_all(
@@ -156,7 +156,9 @@ def correspondences(
     best_i = np.full(n, -1)
     xm_out = np.zeros((n, 3))
     nw_out = np.zeros((n, 3))
+    offset = 0
     for k, si in enumerate(index.segments):
+        first, offset = offset, offset + len(si.points)
         T = state.poses[k]
         R, t = T[:3, :3], T[:3, 3]
         local = (points - t) @ R
@@ -172,7 +174,7 @@ def correspondences(
         better = ok & (d < best_d)
         best_d[better] = d[better]
         best_s[better] = k
-        best_i[better] = idx[better]
+        best_i[better] = idx[better] + first
         xm_out[better] = xm[better]
         nw_out[better] = nw[better]
     return best_s, best_i, best_d, xm_out, nw_out
@@ -182,7 +184,7 @@ def data_to_model(
     state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
 ) -> DataTerm:
     """Normal equations of the data-to-model term (see module docstring)."""
-    seg, _, dist, xm_all, nw_all = correspondences(state, index, points, config)
+    seg, idx, dist, xm_all, nw_all = correspondences(state, index, points, config)
     ok = seg >= 0
     if config.max_tangential_m > 0 and ok.any():
         # a match far along the surface lies past the model's edge (a cut, a hole, another
@@ -196,6 +198,7 @@ def data_to_model(
         dist = np.where(edge, np.inf, dist)
     p = points[ok]
     s = seg[ok]
+    taper = index.point_weights[idx[ok]] if index.point_weights is not None else 1.0
     xm = xm_all[ok]
     nw = nw_all[ok]
     e = xm - p
@@ -206,7 +209,7 @@ def data_to_model(
     else:
         seg_w = np.ones(4)
     rw = robust_weights(np.linalg.norm(e, axis=1), config.robust_kernel, config.robust_scale_m)
-    base = seg_w[s] * rw
+    base = seg_w[s] * rw * taper
     alpha = config.point_to_plane_weight
     H = np.zeros((11, 11))
     g = np.zeros(11)
@@ -236,7 +239,8 @@ def model_to_data(
     """
     if frame.depth_m is None or frame.foreground is None:
         return np.zeros((11, 11)), np.zeros(11), 0, 0.0, _NO_COVER
-    xs, segs = [], []
+    xs, segs, tapers = [], [], []
+    first = 0
     for k, si in enumerate(index.segments):
         sel = index.sample_idx[k]
         R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
@@ -245,11 +249,15 @@ def model_to_data(
         front = np.einsum("ij,ij->i", n, x) < -0.2 * np.linalg.norm(x, axis=1)
         xs.append(x[front])
         segs.append(np.full(int(front.sum()), k))
+        if index.point_weights is not None:
+            tapers.append(index.point_weights[first + sel[front]])
+        first += len(si.points)
     x = np.concatenate(xs)
     s = np.concatenate(segs)
+    pw = np.concatenate(tapers) if tapers else np.ones(len(x))
     n_checked = len(x)
     keep = x[:, 2] > 0.1
-    x, s = x[keep], s[keep]
+    x, s, pw = x[keep], s[keep], pw[keep]
     if len(x) == 0:
         return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, _NO_COVER
     u, v = intrinsics.project(x)
@@ -258,6 +266,7 @@ def model_to_data(
     H, W = frame.depth_m.shape
     inside = (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
     x, s, u, v, ui, vi = x[inside], s[inside], u[inside], v[inside], ui[inside], vi[inside]
+    pw = pw[inside]
     d = frame.depth_m[vi, ui].astype(float)
     fg = frame.foreground[vi, ui]
     z = x[:, 2]
@@ -267,7 +276,7 @@ def model_to_data(
     tested = (d > 0) & ~occluded
     explained = fg & (np.abs(z - d) <= max(tau, config.inlier_distance_m))
     cover = (np.bincount(s[explained], minlength=4), np.bincount(s[tested], minlength=4))
-    xs_, ss_, Ds_, rs_ = [], [], [], []
+    xs_, ss_, Ds_, rs_, ws_ = [], [], [], [], []
     # (a) in front of the observed foreground surface: push back along the optical axis
     front = fg & (d > 0) & (z < d - tau)
     if front.any():
@@ -277,6 +286,7 @@ def model_to_data(
         ss_.append(s[front])
         Ds_.append(D)
         rs_.append(z[front] - (d[front] - tau))
+        ws_.append(pw[front])
     # (b) over the background (observed depth behind the point): toward the silhouette
     free = ~fg & (d > 0) & (d > z + tau)
     if free.any() and frame.crop is not None:
@@ -302,10 +312,11 @@ def model_to_data(
             ss_.append(s[free][ok])
             Ds_.append(Dd)
             rs_.append(rr_)
+            ws_.append(pw[free][ok])
     if not rs_:
         return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, cover
     r = np.concatenate(rs_)
-    w = robust_weights(r, config.robust_kernel, config.robust_scale_m)
+    w = robust_weights(r, config.robust_kernel, config.robust_scale_m) * np.concatenate(ws_)
     H = np.zeros((11, 11))
     g = np.zeros(11)
     _accumulate(state, np.concatenate(xs_), np.concatenate(ss_), np.concatenate(Ds_), r, w, H, g)

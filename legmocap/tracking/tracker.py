@@ -135,6 +135,7 @@ class Tracker:
             cell_m=config.grid_cell_m,
             margin_m=config.max_correspondence_m,
             model_samples=config.model_samples,
+            hip_taper_m=config.hip_taper_m,
         )
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
