@@ -148,7 +148,7 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
 
     fps = kw.get("fps") or LEVEL_FPS.get(level, 30.0)
     key = (
-        f"v3-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
+        f"v4-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
         + "-".join(kw.get("overrides") or {})
     )
     path = Path(cache) / f"{key}.pkl"

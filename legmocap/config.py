@@ -200,8 +200,42 @@ class TrackConfig:
     robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
     point_to_plane_weight: float = _opt(1.0, "share of point-to-plane in the residual", ge=0, le=1)
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
-    hip_taper_m: float = _opt(
+    left_thigh: bool = _opt(
+        True,
+        "fit the model's left thigh too (default solver): seen in front of or behind the leg, "
+        "it observes the pelvis's yaw and list, which the leg's lateral view barely does",
+    )
+    left_thigh_weight: float = _opt(
+        1.0, "weight of the left thigh's data relative to a leg segment's", ge=0
+    )
+    left_hip_rotation: bool = _opt(
+        False,
+        "fit the left hip's rotation about the thigh's long axis too (a near-cylinder: "
+        "barely observed; False holds it at the scan pose's)",
+    )
+    left_thigh_observes_inliers: int = _opt(
+        150,
+        "the pelvis-yaw anchor fades out as the left thigh's data inliers (of the solver's "
+        "subsample) reach this: the thigh then observes the yaw (0: the anchor stays)",
+        ge=0,
+    )
+    left_thigh_list_prior_weight: float = _opt(
+        0.03,
+        "pull of the pelvis list toward its prediction when the left thigh is fitted (in "
+        "place of pelvis_prior_weight)",
+        ge=0,
+    )
+    left_thigh_yaw_prior_weight: float = _opt(
         0.0,
+        "pull of the pelvis yaw toward its prediction when the left thigh is fitted (in "
+        "place of pelvis_prior_weight: the thigh observes the yaw)",
+        ge=0,
+    )
+    left_hip_rest_weight: float = _opt(
+        0.01, "pull of the left hip toward the scan's standing pose (the thigh when hidden)", ge=0
+    )
+    hip_taper_m: float = _opt(
+        0.12,
         "data matched to model points nearer the hip plane than this weigh by their distance "
         "to it / this (the skin there moves with both segments; 0: off)",
         ge=0,

@@ -23,7 +23,13 @@ from legmocap.geometry.rotations import (
 )
 from legmocap.kinematics.angles import segment_frames
 from legmocap.kinematics.landmarks import harrington_rhjc
-from legmocap.models.articulated import ArticulatedModel, CutPlane, Segment, forward_kinematics
+from legmocap.models.articulated import (
+    ArticulatedModel,
+    CutPlane,
+    Segment,
+    forward_kinematics,
+    left_thigh_pose,
+)
 from legmocap.models.build import kinematic_chain
 
 try:  # E1's ProcessedCloud when it exists; the tracker only reads these five fields
@@ -127,6 +133,11 @@ def _subject_surfaces(scale: float, spacing_m: float, rng) -> tuple[dict, dict]:
         "foot": _ellipsoid(ajc + np.array([0.05, -0.045, 0.0]) * s,
                            np.array([0.12, 0.04, 0.045]) * s,
                            spacing_m, rng),
+        # the other thigh: the right one mirrored about the midsagittal plane (z -> -z)
+        "left_thigh": _frustum(hjc * [1, 1, -1] + np.array([0.0, 0.0, -0.01]) * s,
+                               kjc * [1, 1, -1] + np.array([0.005, 0, 0]) * s,
+                               np.array([0.085, 0.08]) * s, np.array([0.055, 0.05]) * s,
+                               spacing_m, rng, bulge=(0.12, -0.3)),
     }  # fmt: skip
     return surf, lm
 
@@ -136,11 +147,13 @@ def _tp(T: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
-               depth_m: float = 1.5) -> tuple[ArticulatedModel, dict]:  # fmt: skip
+               depth_m: float = 1.5, left_thigh: bool = False,
+               ) -> tuple[ArticulatedModel, dict]:  # fmt: skip
     """A synthetic ArticulatedModel in its scan pose (scan frame = camera frame).
 
     Returns (model, dense) where dense maps segment name -> (points, normals) in the
-    segment frame sampled at 1.5 mm, for rendering clouds of the same surfaces.
+    segment frame sampled at 1.5 mm, for rendering clouds of the same surfaces (the left
+    thigh's always: ``render_cloud`` draws it when the model has it, ``left_thigh``).
     """
     rng = np.random.default_rng(seed)
     surf, lm = _subject_surfaces(scale, spacing_m, rng)
@@ -159,6 +172,9 @@ def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
         "foot": 0.5 * (ajc + mid_mt),
     }
     T = {k: make_transform(frames[k], origins[k]) for k in frames}
+    lhjc = _tp(T_cam_subj, harrington_rhjc(lm) * [1, 1, -1])
+    lkjc = _tp(T_cam_subj, (0.5 * (lm["RKNE"] + lm["RKNM"])) * [1, 1, -1])
+    T["left_thigh"] = make_transform(frames["pelvis"], lhjc)
     carried = {
         "pelvis": {k: lm_c[k] for k in ("RASI", "LASI", "RPSI", "LPSI")} | {"RHJC": hjc},
         "thigh": {"RKNE": lm_c["RKNE"], "RKNM": lm_c["RKNM"], "RKJC": kjc},
@@ -166,17 +182,18 @@ def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
         "foot": {k: lm_c[k] for k in ("RHEE", "RMT1", "RMT5")},
     }
     # transition planes (local frames): thigh above the hip centre belongs to the pelvis, etc.
-    joints_c = {"hip": hjc, "knee": kjc, "ankle": ajc}
+    joints_c = {"hip": hjc, "knee": kjc, "ankle": ajc, "left_hip": lhjc, "left_knee": lkjc}
     planes = {
         "pelvis": [("thigh", "hip", -1.0)],
         "thigh": [("pelvis", "hip", 1.0), ("shank", "knee", -1.0)],
         "shank": [("thigh", "knee", 1.0), ("foot", "ankle", -1.0)],
         "foot": [("shank", "ankle", 1.0)],
+        "left_thigh": [("pelvis", "left_hip", 1.0), ("left_shank", "left_knee", -1.0)],
     }
     up_c = R_CAM_SUBJECT @ np.array([0.0, 1.0, 0.0])
     segments = []
     dense = {}
-    for name in ("pelvis", "thigh", "shank", "foot"):
+    for name in ("pelvis", "thigh", "shank", "foot", "left_thigh"):
         Ti = invert_transform(T[name])
         cuts = []
         for neighbour, joint, sign in planes[name]:
@@ -192,6 +209,9 @@ def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
                 keep &= pts @ c.normal <= c.offset_m
             out.append((pts[keep], nrm[keep]))
         dense[name] = out[1]
+        if name == "left_thigh":
+            left = Segment(name, out[0][0], out[0][1], {}, T[name], tuple(cuts))
+            break
         segments.append(
             Segment(
                 name=name,
@@ -206,6 +226,7 @@ def make_model(scale: float = 1.0, spacing_m: float = 0.003, seed: int = 0,
     model = ArticulatedModel(
         segments=tuple(segments),
         subject_id=f"synthetic-{scale:g}",
+        left_thigh=left if left_thigh else None,
         **kinematic_chain(lm_c, centres, T),
     )
     return model, dense
@@ -252,6 +273,9 @@ def render_cloud(
     for k, seg in enumerate(model.segments):
         p, _ = dense[seg.name]
         pts.append(transform_points(poses[k], p))
+    if model.left_thigh is not None:  # q[11:14]: the left hip (default the scan pose)
+        left = np.asarray(q, float)[11:14] if len(q) > 11 else np.zeros(3)
+        pts.append(transform_points(left_thigh_pose(model, poses[0], left), dense["left_thigh"][0]))
     if occluder is not None:
         c, r = occluder
         s = unit(rng.normal(size=(int(4 * np.pi * r * r / 0.0015**2), 3)))

@@ -276,3 +276,31 @@ def test_bad_point_arrays(scan):
         build_model(points[:100], None, landmarks, CFG)
     with pytest.raises(ModelBuildError, match="normals"):
         build_model(points, normals[:-1], landmarks, CFG)
+
+
+def test_left_thigh_is_the_other_legs_top_in_a_frame_at_the_mirrored_hip_centre(scan, model):
+    points, _, labels, landmarks = scan
+    left = model.left_thigh
+    assert left is not None and len(left.points_m) >= CFG.min_segment_points
+    T = left.T_scan_segment
+    world = transform_points(T, left.points_m)
+    _, i = cKDTree(points).query(world)
+    assert np.mean(labels[i] == LEFT_LEG) > 0.98  # the scan's left leg, nothing else
+    # frame: the pelvis's axes at LHJC, RHJC mirrored about the midsagittal plane
+    pelvis = model.segments[0].T_scan_segment
+    np.testing.assert_allclose(T[:3, :3], pelvis[:3, :3], atol=1e-12)
+    rhjc = joint_centres(landmarks)["RHJC"]
+    z = pelvis[:3, 2]
+    mid_asis = 0.5 * (landmarks["RASI"] + landmarks["LASI"])
+    lhjc = rhjc - 2 * np.dot(rhjc - mid_asis, z) * z
+    np.testing.assert_allclose(T[:3, 3], lhjc, atol=1e-9)
+    # bounded by the mirrored hip plane (toward the pelvis) and knee plane, margins dropped
+    assert [p.neighbour for p in left.cut_planes] == ["pelvis", "left_shank"]
+    for plane in left.cut_planes:
+        assert (left.points_m @ plane.normal - plane.offset_m).max() < -0.02
+    # the left thigh changes nothing of the leg
+    no_left = synthetic_leg_scan(T_scan_canonical=random_pose(np.random.default_rng(7)),
+                                 with_left_leg=False)  # fmt: skip
+    m2 = build_model(no_left[0], no_left[1], no_left[3], CFG)
+    assert m2.left_thigh is None
+    np.testing.assert_allclose(m2.q_scan, model.q_scan, atol=1e-9)

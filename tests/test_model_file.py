@@ -37,14 +37,16 @@ def model() -> ArticulatedModel:
 
 def assert_same_model(a: ArticulatedModel, b: ArticulatedModel) -> None:
     for f in dataclasses.fields(ArticulatedModel):
-        if f.name in ("segments", "provenance"):
+        if f.name in ("segments", "provenance", "left_thigh"):
             continue
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if isinstance(va, np.ndarray):
             np.testing.assert_array_equal(va, vb)
         else:
             assert va == vb, f.name
-    for sa, sb in zip(a.segments, b.segments, strict=True):
+    assert (a.left_thigh is None) == (b.left_thigh is None)
+    extra = () if a.left_thigh is None else ((a.left_thigh, b.left_thigh),)
+    for sa, sb in tuple(zip(a.segments, b.segments, strict=True)) + extra:
         assert sa.name == sb.name
         np.testing.assert_array_equal(sa.points_m, sb.points_m)
         np.testing.assert_array_equal(sa.normals, sb.normals)
@@ -59,9 +61,15 @@ def assert_same_model(a: ArticulatedModel, b: ArticulatedModel) -> None:
 
 
 def test_round_trip_keeps_everything(model, tmp_path):
+    assert model.left_thigh is not None  # the synthetic scan has the left leg
     path = write_model(tmp_path / "m.h5", model, Config())
     back = read_model(path)
     assert_same_model(model, back)
+    # a model without the left thigh (a right-leg scan) stays without one
+    right_only = dataclasses.replace(model, left_thigh=None)
+    back = read_model(write_model(tmp_path / "r.h5", right_only, Config()))
+    assert back.left_thigh is None
+    assert_same_model(right_only, back)
     prov = back.provenance
     assert prov["inputs"] == model.provenance["inputs"]
     assert prov["legmocap_version"] and prov["created_utc"]

@@ -13,6 +13,8 @@ Layout (``docs/model-format.md``)::
                           T_scan_segment (4,4), landmark_names (M,) str, landmarks_m (M,3),
                           cut_plane_normals (k,3), cut_plane_offsets_m (k,),
                           cut_plane_neighbours (k,) str
+    /model/left_thigh     (optional) the same datasets: the other thigh, an aid of the
+                          tracker (``ArticulatedModel.left_thigh``)
 
 ``write_model_group`` / ``read_model_group`` write and read the ``/model`` group alone (the
 result file embeds it).
@@ -95,27 +97,30 @@ def write_model_group(group: h5py.Group, model: ArticulatedModel) -> None:
         group.create_dataset(name, data=np.asarray(getattr(model, name), np.float64))
     segs = group.create_group("segments")
     for k, seg in enumerate(model.segments):
-        g = segs.create_group(seg.name)
-        g.attrs["index"] = k
-        opts = {"compression": "gzip", "compression_opts": 4} if len(seg.points_m) else {}
-        g.create_dataset("points_m", data=np.asarray(seg.points_m, np.float64), **opts)
-        g.create_dataset("normals", data=np.asarray(seg.normals, np.float64), **opts)
-        g.create_dataset("T_scan_segment", data=np.asarray(seg.T_scan_segment, np.float64))
-        names = list(seg.landmarks_m)
-        g.create_dataset("landmark_names", data=np.array(names, dtype=_STR))
-        lm = np.stack([seg.landmarks_m[n] for n in names]) if names else np.zeros((0, 3))
-        g.create_dataset("landmarks_m", data=np.asarray(lm, np.float64))
-        planes = seg.cut_planes
-        g.create_dataset(
-            "cut_plane_normals",
-            data=np.array([p.normal for p in planes], np.float64).reshape(-1, 3),
-        )
-        g.create_dataset(
-            "cut_plane_offsets_m", data=np.array([p.offset_m for p in planes], np.float64)
-        )
-        g.create_dataset(
-            "cut_plane_neighbours", data=np.array([p.neighbour for p in planes], dtype=_STR)
-        )
+        _write_segment(segs.create_group(seg.name), seg, k)
+    if model.left_thigh is not None:
+        _write_segment(group.create_group("left_thigh"), model.left_thigh, -1)
+
+
+def _write_segment(g: h5py.Group, seg: Segment, index: int) -> None:
+    g.attrs["index"] = index
+    opts = {"compression": "gzip", "compression_opts": 4} if len(seg.points_m) else {}
+    g.create_dataset("points_m", data=np.asarray(seg.points_m, np.float64), **opts)
+    g.create_dataset("normals", data=np.asarray(seg.normals, np.float64), **opts)
+    g.create_dataset("T_scan_segment", data=np.asarray(seg.T_scan_segment, np.float64))
+    names = list(seg.landmarks_m)
+    g.create_dataset("landmark_names", data=np.array(names, dtype=_STR))
+    lm = np.stack([seg.landmarks_m[n] for n in names]) if names else np.zeros((0, 3))
+    g.create_dataset("landmarks_m", data=np.asarray(lm, np.float64))
+    planes = seg.cut_planes
+    g.create_dataset(
+        "cut_plane_normals",
+        data=np.array([p.normal for p in planes], np.float64).reshape(-1, 3),
+    )
+    g.create_dataset("cut_plane_offsets_m", data=np.array([p.offset_m for p in planes], np.float64))
+    g.create_dataset(
+        "cut_plane_neighbours", data=np.array([p.neighbour for p in planes], dtype=_STR)
+    )
 
 
 def _validate_model(model: ArticulatedModel) -> None:
@@ -128,7 +133,8 @@ def _validate_model(model: ArticulatedModel) -> None:
         value = np.asarray(getattr(model, name), float)
         if value.shape != shape or not np.all(np.isfinite(value)):
             raise FormatError(f"model {name} must be finite with shape {shape}")
-    for seg in model.segments:
+    extra = () if model.left_thigh is None else (model.left_thigh,)
+    for seg in model.segments + extra:
         p, n = np.asarray(seg.points_m), np.asarray(seg.normals)
         if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
             raise FormatError(f"model segment {seg.name}: points and normals must be (n, 3)")
@@ -160,40 +166,39 @@ def read_model_group(group: h5py.Group, source: str | Path = "") -> ArticulatedM
             raise FormatError(f"{where}: {obj.name} lacks attribute {key!r}")
         return obj.attrs[key]
 
+    def read_segment(g: h5py.Group, name: str) -> Segment:
+        points = array(g, "points_m").astype(np.float64).reshape(-1, 3)
+        normals = array(g, "normals").astype(np.float64).reshape(-1, 3)
+        if normals.shape != points.shape:
+            raise FormatError(f"{where}: {g.name} normals and points differ in shape")
+        names = [plain(x) for x in array(g, "landmark_names").tolist()]
+        lm = array(g, "landmarks_m").astype(np.float64).reshape(-1, 3)
+        if len(lm) != len(names):
+            raise FormatError(
+                f"{where}: {g.name} has {len(names)} landmark names, {len(lm)} positions"
+            )
+        pn = array(g, "cut_plane_normals").astype(np.float64).reshape(-1, 3)
+        po = array(g, "cut_plane_offsets_m").astype(np.float64).reshape(-1)
+        pb = [plain(x) for x in array(g, "cut_plane_neighbours").tolist()]
+        if not len(pn) == len(po) == len(pb):
+            raise FormatError(f"{where}: {g.name} cut plane arrays differ in length")
+        return Segment(
+            name=name,
+            points_m=points,
+            normals=normals,
+            landmarks_m={n: lm[i].copy() for i, n in enumerate(names)},
+            T_scan_segment=array(g, "T_scan_segment", (4, 4)).astype(np.float64),
+            cut_planes=tuple(
+                CutPlane(normal=pn[i].copy(), offset_m=float(po[i]), neighbour=pb[i])
+                for i in range(len(pb))
+            ),
+        )
+
     try:
         chain = {k: array(group, k, shape).astype(np.float64) for k, shape in _CHAIN.items()}
         segs_group = need(group, "segments")
-        segments = []
-        for name in SEGMENTS:
-            g = need(segs_group, name)
-            points = array(g, "points_m").astype(np.float64).reshape(-1, 3)
-            normals = array(g, "normals").astype(np.float64).reshape(-1, 3)
-            if normals.shape != points.shape:
-                raise FormatError(f"{where}: {g.name} normals and points differ in shape")
-            names = [plain(x) for x in array(g, "landmark_names").tolist()]
-            lm = array(g, "landmarks_m").astype(np.float64).reshape(-1, 3)
-            if len(lm) != len(names):
-                raise FormatError(
-                    f"{where}: {g.name} has {len(names)} landmark names, {len(lm)} positions"
-                )
-            pn = array(g, "cut_plane_normals").astype(np.float64).reshape(-1, 3)
-            po = array(g, "cut_plane_offsets_m").astype(np.float64).reshape(-1)
-            pb = [plain(x) for x in array(g, "cut_plane_neighbours").tolist()]
-            if not len(pn) == len(po) == len(pb):
-                raise FormatError(f"{where}: {g.name} cut plane arrays differ in length")
-            segments.append(
-                Segment(
-                    name=name,
-                    points_m=points,
-                    normals=normals,
-                    landmarks_m={n: lm[i].copy() for i, n in enumerate(names)},
-                    T_scan_segment=array(g, "T_scan_segment", (4, 4)).astype(np.float64),
-                    cut_planes=tuple(
-                        CutPlane(normal=pn[i].copy(), offset_m=float(po[i]), neighbour=pb[i])
-                        for i in range(len(pb))
-                    ),
-                )
-            )
+        segments = [read_segment(need(segs_group, name), name) for name in SEGMENTS]
+        left = read_segment(group["left_thigh"], "left_thigh") if "left_thigh" in group else None
         provenance = json.loads(plain(group.attrs.get("provenance_json", "{}")))
         return ArticulatedModel(
             segments=tuple(segments),
@@ -201,6 +206,7 @@ def read_model_group(group: h5py.Group, source: str | Path = "") -> ArticulatedM
             ankle_ref_rad=float(attr(group, "ankle_ref_rad")),
             subject_id=str(plain(group.attrs.get("subject_id", ""))),
             provenance=provenance,
+            left_thigh=left,
             **chain,
         )
     except (KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:

@@ -43,6 +43,7 @@ __all__ = [
     "Segment",
     "ArticulatedModel",
     "forward_kinematics",
+    "left_thigh_pose",
     "marker_positions",
 ]
 
@@ -92,7 +93,10 @@ class ArticulatedModel:
     knee_axis_thigh : unit RKNE-RKNM direction; ankle_in_shank_m / ankle_in_foot_m : RAJC;
     ankle_axis_shank : unit RANK-RANM direction; q_scan : (11,) the scan pose's coordinates
     in the scan frame (camera = scan frame); R0_thigh_shank / R0_shank_foot : relative
-    rotations at the hinge coordinates' reference values knee_ref_rad / ankle_ref_rad.
+    rotations at the hinge coordinates' reference values knee_ref_rad / ankle_ref_rad;
+    left_thigh : the other (left) thigh, or None: not part of the leg's chain nor of its
+    outputs, an aid of the tracker, whose view of it observes the pelvis (its frame: origin
+    at LHJC, axes the pelvis's at the scan pose; see :func:`left_thigh_pose`).
     """
 
     segments: tuple[Segment, ...]
@@ -111,6 +115,7 @@ class ArticulatedModel:
     q_scan: np.ndarray
     subject_id: str = ""
     provenance: dict[str, Any] = field(default_factory=dict)
+    left_thigh: Segment | None = None
 
     def segment(self, name: str) -> Segment:
         """The segment called ``name``."""
@@ -156,6 +161,18 @@ def forward_kinematics(model: ArticulatedModel, q: np.ndarray) -> np.ndarray:
     T_c_foot = T_c_shank @ T_shank_foot
     poses = np.stack([T_c_pelvis, T_c_thigh, T_c_shank, T_c_foot], axis=1)
     return poses[0] if single else poses
+
+
+def left_thigh_pose(model: ArticulatedModel, T_camera_pelvis: np.ndarray,
+                    left_hip_rad: np.ndarray) -> np.ndarray:  # fmt: skip
+    """``T_camera_left_thigh`` (4, 4) for the pelvis pose (4, 4) and the left hip's Cardan
+    angles (3,) ``R_pelvis_left_thigh = Rz Rx Ry`` (0 at the scan pose), rotating about LHJC
+    (the left thigh's origin). Requires ``model.left_thigh``."""
+    assert model.left_thigh is not None
+    T0 = invert_transform(model.segments[0].T_scan_segment) @ model.left_thigh.T_scan_segment
+    a = np.asarray(left_hip_rad, float)
+    R = T0[:3, :3] @ rot_zxy(a[0], a[1], a[2])
+    return np.asarray(T_camera_pelvis, float) @ make_transform(R, T0[:3, 3])
 
 
 def marker_positions(

@@ -26,6 +26,7 @@ from legmocap.errors import ModelBuildError
 from legmocap.geometry.rotations import (
     euler_zxy,
     invert_transform,
+    make_transform,
     matrix_to_rotvec,
     transform_points,
     unit,
@@ -50,7 +51,9 @@ from legmocap.models.segmentation import (
     TransitionPlane,
     drop_limb_outliers,
     label_points,
+    left_thigh_mask,
     orient_normals_outward,
+    radial_outliers,
     segment_axis,
     transition_planes,
     voxel_average,
@@ -208,6 +211,7 @@ def build_model(
             )
         )
     check_segment_points(voxel_counts, config)
+    left = _left_thigh(points_m, normals, given_normals, planes, poses["pelvis"], config)
 
     chain = kinematic_chain(lm, centres, poses)
     provenance = {
@@ -218,9 +222,60 @@ def build_model(
         else ("navel_height" if navel_height is not None else "default"),
         "scan_points": int(len(points_m)),
         "segment_points_before_voxel_grid": counts,
+        "left_thigh_points": 0 if left is None else int(len(left.points_m)),
     }
     return ArticulatedModel(
-        segments=tuple(segments), subject_id=subject_id, provenance=provenance, **chain
+        segments=tuple(segments), subject_id=subject_id, provenance=provenance,
+        left_thigh=left, **chain,
+    )  # fmt: skip
+
+
+def _left_thigh(
+    points_m: np.ndarray,
+    normals: np.ndarray,
+    given_normals: bool,
+    planes: dict[str, TransitionPlane],
+    T_scan_pelvis: np.ndarray,
+    config: ModelConfig,
+) -> Segment | None:
+    """The left thigh (between the mirrored hip and knee planes), in a frame at LHJC with the
+    pelvis's axes; None when the scan holds fewer than ``config.min_segment_points`` of it
+    or they span less than half the thigh's length (a scan of the right leg only). No
+    landmark marks it: LHJC is RHJC mirrored about the
+    midsagittal plane (Harrington et al.'s regression is symmetric), its long axis the
+    mirrored RHJC -> RKJC."""
+    mask = left_thigh_mask(points_m, planes)
+    if int(mask.sum()) < config.min_segment_points:
+        log.info("the scan shows %d points of the left thigh: no left thigh in the model",
+                 int(mask.sum()))  # fmt: skip
+        return None
+    hip, knee = planes["hip_left"], planes["knee_left"]
+    axis = (hip.point, knee.point)
+    pts, nrm = points_m[mask], normals[mask]
+    if config.limb_radius_factor > 0:
+        keep = ~radial_outliers(pts, axis, config.limb_radius_factor)
+        pts, nrm = pts[keep], nrm[keep]
+    pts, nrm = voxel_average(pts, nrm, config.voxel_size_m)
+    assert nrm is not None
+    if len(pts) < config.min_segment_points:
+        return None
+    length = float(np.linalg.norm(knee.point - hip.point))
+    along = (pts - hip.point) @ ((knee.point - hip.point) / length)
+    if np.ptp(along) < 0.5 * length:  # a stub below the pelvis (no left leg in the scan)
+        log.info("the scan's left-thigh points span %.0f of %.0f mm: no left thigh in the "
+                 "model", 1e3 * np.ptp(along), 1e3 * length)  # fmt: skip
+        return None
+    nrm = orient_normals_outward(pts, nrm, axis, per_point=not given_normals)
+    T = make_transform(T_scan_pelvis[:3, :3], hip.point)
+    T_inv = invert_transform(T)
+    return Segment(
+        name="left_thigh",
+        points_m=transform_points(T_inv, pts),
+        normals=nrm @ T[:3, :3],
+        landmarks_m={},
+        T_scan_segment=T,
+        # the hip plane's beyond side is the left leg, the knee plane's before side the thigh
+        cut_planes=(_cut_plane(hip, "left_leg", T), _cut_plane(knee, "left_thigh", T)),
     )
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "TransitionPlane",
     "transition_planes",
     "label_points",
+    "left_thigh_mask",
     "voxel_average",
     "segment_axis",
     "orient_normals_outward",
@@ -56,7 +57,8 @@ class TransitionPlane:
     """A plane in the scan frame: ``normal . (x - point) > 0`` is the ``beyond`` side.
 
     name : hip, hip_left, knee, ankle, navel or midline; beyond / before : the region on the
-    positive / negative side (a segment name, or ``trunk``, ``left_leg``, ``left``, ``right``).
+    positive / negative side (a segment name, or ``trunk``, ``left_leg``, ``left_thigh``,
+    ``left_shank``, ``left``, ``right``).
     """
 
     name: str
@@ -88,7 +90,8 @@ def transition_planes(
     config: ModelConfig,
     navel_height: float | None = None,
 ) -> dict[str, TransitionPlane]:
-    """The six planes (hip, hip_left, knee, ankle, navel, midline) in the scan frame.
+    """The seven planes (hip, hip_left, knee, knee_left, ankle, navel, midline) in the scan
+    frame (hip_left and knee_left: hip and knee mirrored about the midsagittal plane).
 
     landmarks : name -> (3,) scan-frame landmarks (RPER and NAVEL optional);
     centres : RHJC, RKJC, RAJC (3,); navel_height : height (m) of the pelvis cut above
@@ -134,6 +137,14 @@ def transition_planes(
             "hip_left", lhjc, n_hip_left, hip_m, "pelvis", "left_leg", pelvis_m
         ),
         "knee": TransitionPlane("knee", kjc, n_knee, config.knee_plane_margin_m, "thigh", "shank"),
+        "knee_left": TransitionPlane(
+            "knee_left",
+            mid_asis + mirror @ (kjc - mid_asis),
+            mirror @ n_knee,
+            config.knee_plane_margin_m,
+            "left_thigh",
+            "left_shank",
+        ),  # fmt: skip
         "ankle": TransitionPlane(
             "ankle", ajc, n_ankle, config.ankle_plane_margin_m, "shank", "foot"
         ),
@@ -160,6 +171,18 @@ def label_points(points_m: np.ndarray, planes: dict[str, TransitionPlane]) -> np
         labels[mask & (labels == DROPPED)] = k
     assert len(SEGMENTS) == 4
     return labels
+
+
+def left_thigh_mask(points_m: np.ndarray, planes: dict[str, TransitionPlane]) -> np.ndarray:
+    """(n,) bool: points of the left thigh, between the mirrored hip and knee planes (their
+    margins dropped), left of the midsagittal plane."""
+    p = np.asarray(points_m, float)
+    hip, knee = planes["hip_left"], planes["knee_left"]
+    return (
+        (planes["midline"].signed_distance(p) < 0.0)
+        & (hip.signed_distance(p) > hip.margin_m)
+        & (knee.signed_distance(p) < -knee.margin_m)
+    )
 
 
 def voxel_average(

@@ -3,7 +3,8 @@
 Derivatives use a local increment of the pelvis orientation: the solvers update
 ``R_pelvis <- exp([d_omega]) R_pelvis`` (a rotation about the camera axes, d_omega (3,)),
 so the 11 increment coordinates are ``[d_t (3), d_omega (3), d_hip (3), d_knee, d_ankle]``.
-Every other coordinate is additive, as in q. A world point x on segment k moves with
+Every other coordinate is additive, as in q (the left hip's three too, when the chain has
+the left thigh: ``ChainState``). A world point x on segment k moves with
 ``dx/d(coordinate j) = a_j x (x - o_j)`` for the rotational coordinates (axis a_j through
 o_j, both in the camera frame) and ``dx/dt = I`` for the pelvis translation (the standard
 articulated-ICP Jacobian; e.g. Pellegrini et al. 2008, Tagliasacchi et al. 2015).
@@ -15,22 +16,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rotvec_to_matrix
-from legmocap.models.articulated import ArticulatedModel, forward_kinematics
+from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rot_zxy, rotvec_to_matrix
+from legmocap.models.articulated import ArticulatedModel, forward_kinematics, left_thigh_pose
 
 __all__ = ["ChainState", "chain_state", "point_jacobian", "apply_increment", "continuous_rotvec"]
 
-#: first segment moved by each coordinate (pelvis 0, thigh 1, shank 2, foot 3)
+#: first segment moved by each coordinate of the leg (pelvis 0, thigh 1, shank 2, foot 3)
 FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3])
+#: the left hip's coordinates, q[11:14] when the chain has the left thigh (segment 4)
+LEFT_HIP = slice(11, 14)
+#: MOVES[s, j]: coordinate j moves segment s (5 segments: the leg's four and the left
+#: thigh, which the pelvis and the left hip move; 14 coordinates)
+MOVES = np.zeros((5, 14), bool)
+for _j, _first in enumerate(FIRST_SEGMENT):
+    MOVES[_first:4, _j] = True
+MOVES[4, :6] = MOVES[4, LEFT_HIP] = True
 
 
 @dataclass(frozen=True)
 class ChainState:
     """Poses and joint axes at one q.
 
-    poses : (4, 4, 4) T_camera_segment; axes : (11, 3) world axis of every rotational
-    coordinate (rows 0-2 unused); centres : (11, 3) a point on each axis (rows 3-5: the
-    pelvis origin).
+    q : (11,) the leg's coordinates, or (14,) with the left hip's Cardan angles (the chain
+    then has the left thigh, ``model.left_thigh``, as a fifth segment). poses : (S, 4, 4)
+    T_camera_segment (S = 4 or 5); axes : (n, 3) world axis of every rotational coordinate
+    (rows 0-2 unused); centres : (n, 3) a point on each axis (rows 3-5: the pelvis origin).
     """
 
     q: np.ndarray
@@ -40,11 +50,13 @@ class ChainState:
 
 
 def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
-    """Forward kinematics plus the world joint axes at q."""
+    """Forward kinematics plus the world joint axes at q (see :class:`ChainState`)."""
+    q = np.asarray(q, float)
+    n = len(q)
     poses = forward_kinematics(model, q)
     Rp, tp = poses[0, :3, :3], poses[0, :3, 3]
-    axes = np.zeros((11, 3))
-    centres = np.zeros((11, 3))
+    axes = np.zeros((n, 3))
+    centres = np.zeros((n, 3))
     axes[3:6] = np.eye(3)
     centres[3:6] = tp
     hip = Rp @ model.hip_in_pelvis_m + tp
@@ -59,16 +71,26 @@ def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
     Rs, ts = poses[2, :3, :3], poses[2, :3, 3]
     axes[10] = Rs @ model.ankle_axis_shank
     centres[10] = Rs @ model.ankle_in_shank_m + ts
-    return ChainState(q=np.asarray(q, float), poses=poses, axes=axes, centres=centres)
+    if n > 11:
+        T_left = left_thigh_pose(model, poses[0], q[LEFT_HIP])
+        R0 = Rp.T @ T_left[:3, :3] @ rot_zxy(*q[LEFT_HIP]).T  # pelvis -> left thigh at 0
+        Rl = Rp @ R0
+        lz = rot_z(q[11])
+        axes[11] = Rl[:, 2]
+        axes[12] = Rl @ lz[:, 0]
+        axes[13] = Rl @ lz @ rot_x(q[12])[:, 1]
+        centres[11:14] = T_left[:3, 3]
+        poses = np.concatenate([poses, T_left[None]])
+    return ChainState(q=q, poses=poses, axes=axes, centres=centres)
 
 
 def point_jacobian(state: ChainState, x: np.ndarray, segment: np.ndarray) -> np.ndarray:
-    """d x / d increment for world points x (n, 3) on segments ``segment`` (n,) -> (n, 3, 11)."""
-    n = len(x)
-    J = np.zeros((n, 3, 11))
+    """d x / d increment for world points x (m, 3) on segments ``segment`` (m,) -> (m, 3, n)."""
+    m, n = len(x), len(state.q)
+    J = np.zeros((m, 3, n))
     J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
-    for j in range(3, 11):
-        moved = segment >= FIRST_SEGMENT[j]
+    for j in range(3, n):
+        moved = MOVES[segment, j]
         if not moved.any():
             continue
         J[moved, :, j] = np.cross(state.axes[j], x[moved] - state.centres[j])

@@ -62,6 +62,7 @@ class SegmentIndex:
     grid_cell_m: float = 0.0
     grid: np.ndarray | None = None  # (nx, ny, nz, k) int32, -1 = none
     neighbours: np.ndarray | None = None  # (n, 8) model-point neighbour graph (refinement)
+    grid_lb: np.ndarray | None = None  # (nx, ny, nz) lower bound of the distance to the surface
 
     def build_grid(self, cell_m: float, margin_m: float, n_candidates: int) -> None:
         """Precompute the candidate field over the bounding box grown by margin_m.
@@ -91,6 +92,9 @@ class SegmentIndex:
         grid = table[src]
         grid[dist.reshape(-1) > margin_m + cell_m] = -1
         self.grid = grid.reshape(*dims, n_candidates)
+        # a point of a cell and a model point lie within half a cell diagonal of their
+        # cells' centres, which are at least the transform's distance apart
+        self.grid_lb = np.maximum(dist - np.sqrt(3.0) * cell_m, 0.0)
         _, nb = self.tree.query(self.points, k=min(9, len(self.points)))
         self.neighbours = np.asarray(nb, np.int32).reshape(len(self.points), -1)
         self.grid_origin = lo
@@ -122,8 +126,8 @@ class SegmentIndex:
 
 @dataclass
 class ModelIndex:
-    """The four segment indices of a model, plus a fixed subsample of model points per
-    segment for the model-to-data terms."""
+    """The segment indices of a model (the leg's four, and the left thigh when indexed),
+    plus a fixed subsample of model points per segment for the model-to-data terms."""
 
     segments: list[SegmentIndex]
     sample_idx: list[np.ndarray]
@@ -136,10 +140,11 @@ class ModelIndex:
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}
 
 
-def _hip_taper(model: ArticulatedModel, taper_m: float) -> np.ndarray:
-    """Per model point (global index): min(1, distance to the hip plane / taper_m)."""
+def _hip_taper(segments, taper_m: float) -> np.ndarray:
+    """Per model point of the segments (global index): min(1, distance to the hip plane /
+    taper_m) on the pelvis and thigh, 1 elsewhere."""
     out = []
-    for seg in model.segments:
+    for seg in segments:
         w = np.ones(len(seg.points_m))
         if taper_m > 0:
             for cut in seg.cut_planes:
@@ -159,20 +164,25 @@ def model_index(
     n_candidates: int = 4,
     model_samples: int = 250,
     hip_taper_m: float = 0.0,
+    left_thigh: bool = False,
 ) -> ModelIndex:
     """Build (or reuse, for the same model object and options) the model's closest-point index.
 
     hip_taper_m : model points of the pelvis and thigh nearer the hip transition plane than
-    this get the weight distance / hip_taper_m (0: every weight 1).
+    this get the weight distance / hip_taper_m (0: every weight 1); left_thigh : index
+    ``model.left_thigh`` (when the model has one) as a fifth segment.
     """
-    key = (id(model), method, cell_m, margin_m, n_candidates, model_samples, hip_taper_m)
+    left_thigh = bool(left_thigh and model.left_thigh is not None)
+    key = (id(model), method, cell_m, margin_m, n_candidates, model_samples, hip_taper_m,
+           left_thigh)  # fmt: skip
     hit = _CACHE.get(key)
     if hit is not None and hit[0]() is model:
         return hit[1]
     segs = []
     samples = []
     rng = np.random.default_rng(0)
-    for seg in model.segments:
+    indexed = model.segments + ((model.left_thigh,) if left_thigh else ())
+    for seg in indexed:
         pts = np.asarray(seg.points_m, float)
         nrm = np.asarray(seg.normals, float)
         cn = np.array([c.normal for c in seg.cut_planes], float).reshape(-1, 3)
@@ -188,7 +198,7 @@ def model_index(
         from legmocap.tracking.kernels import pack_index
 
         packed = pack_index(segs)
-    index = ModelIndex(segs, samples, packed, _hip_taper(model, hip_taper_m))
+    index = ModelIndex(segs, samples, packed, _hip_taper(indexed, hip_taper_m))
     for k in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
         del _CACHE[k]
     _CACHE[key] = (weakref.ref(model), index)

@@ -201,8 +201,8 @@ def local_hypotheses(q_last: np.ndarray, q_pred: np.ndarray | None, points: np.n
     for dj in ([20, 0, 0, 0, 0], [-20, 0, 0, 0, 0], [0, 0, 0, 30, 0], [0, 0, 0, -30, 0],
                [20, 0, 0, 40, 0], [0, 10, 0, 0, 0], [0, -10, 0, 0, 0], [0, 0, 0, 0, 20],
                [0, 0, 0, 0, -20]):  # fmt: skip
-        d = np.zeros(11)
-        d[6:] = np.radians(dj)
+        d = np.zeros(len(base[0]))
+        d[6:11] = np.radians(dj)
         out.append(apply_increment(base[0], d))
     return out
 
@@ -224,6 +224,8 @@ def pelvis_tilt_variants(model: ArticulatedModel, q: np.ndarray,
         v[0:3] = hip_c - R2 @ model.hip_in_pelvis_m
         v[3:6] = matrix_to_rotvec(R2)
         v[6] = q[6] - a
+        if len(v) > 11:  # the left thigh held too (LHJC lies near the tilt's axis)
+            v[11] = q[11] - a
         out.append(v)
     return out
 

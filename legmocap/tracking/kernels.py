@@ -17,17 +17,17 @@ __all__ = [
     "nearest_set_pixels",
 ]
 
-FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3], np.int64)
-
 
 class PackedIndex:
     """All segments' grids and points in flat arrays (global point indices)."""
 
-    def __init__(self, points, normals, neighbours, grids, origins, dims, cells, cut_n, cut_o):
+    def __init__(self, points, normals, neighbours, grids, lbs, origins, dims, cells, cut_n,
+                 cut_o):  # fmt: skip
         self.points = points
         self.normals = normals
         self.neighbours = neighbours
         self.grids = grids
+        self.lbs = lbs
         self.origins = origins
         self.dims = dims
         self.cells = cells
@@ -57,8 +57,9 @@ def pack_index(segments) -> PackedIndex:
     for j, s in enumerate(segments):
         cut_n[j, : len(s.cut_offsets)] = s.cut_normals
         cut_o[j, : len(s.cut_offsets)] = s.cut_offsets
-    return PackedIndex(pts, nrm, nb, np.concatenate(grids).astype(np.int32), origins, dims,
-                       cells, cut_n, cut_o)  # fmt: skip
+    lbs = np.concatenate([s.grid_lb.reshape(-1) for s in segments]).astype(np.float64)
+    return PackedIndex(pts, nrm, nb, np.concatenate(grids).astype(np.int32), lbs, origins,
+                       dims, cells, cut_n, cut_o)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -94,9 +95,14 @@ def nearest_from_cell(cands, pts, nb, x, y, z):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True)
-def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut_n, cut_o,
+def correspond_all(points, poses, pts, nrm, nb, grids, lbs, origins, dims, cells, cut_n, cut_o,
                    max_d):  # pragma: no cover  # fmt: skip
-    """Per data point: segment (-1), global model index, distance, world model point/normal."""
+    """Per data point: segment (-1), global model index, distance, world model point/normal.
+
+    ``lbs`` (one per field cell): a lower bound on the distance from any point of the cell
+    to the segment's surface; segments are searched nearest bound first and skipped once
+    their bound exceeds the best match found (the result is the full search's).
+    """
     n = points.shape[0]
     nseg = poses.shape[0]
     seg_out = np.full(n, -1, np.int64)
@@ -104,34 +110,49 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
     d_out = np.full(n, np.inf)
     xm = np.zeros((n, 3))
     nw = np.zeros((n, 3))
-    loc = np.zeros(3)
+    loc = np.zeros((nseg, 3))
+    rows = np.zeros(nseg, np.int64)
+    lb = np.zeros(nseg)
     wx = np.zeros(3)
     wn = np.zeros(3)
     for p in range(n):
         for s in range(nseg):
+            rows[s] = -1
             # local coordinates: R^T (x - t)
             for a in range(3):
                 v = 0.0
                 for b in range(3):
                     v += poses[s, b, a] * (points[p, b] - poses[s, b, 3])
-                loc[a] = v
+                loc[s, a] = v
             beyond = False
             for c in range(cut_o.shape[1]):
                 if (
-                    loc[0] * cut_n[s, c, 0] + loc[1] * cut_n[s, c, 1] + loc[2] * cut_n[s, c, 2]
+                    loc[s, 0] * cut_n[s, c, 0]
+                    + loc[s, 1] * cut_n[s, c, 1]
+                    + loc[s, 2] * cut_n[s, c, 2]
                     > cut_o[s, c]
                 ):
                     beyond = True
             if beyond:
                 continue
-            cx = int(np.floor((loc[0] - origins[s, 0]) / cells[s] + 0.5))
-            cy = int(np.floor((loc[1] - origins[s, 1]) / cells[s] + 0.5))
-            cz = int(np.floor((loc[2] - origins[s, 2]) / cells[s] + 0.5))
+            cx = int(np.floor((loc[s, 0] - origins[s, 0]) / cells[s] + 0.5))
+            cy = int(np.floor((loc[s, 1] - origins[s, 1]) / cells[s] + 0.5))
+            cz = int(np.floor((loc[s, 2] - origins[s, 2]) / cells[s] + 0.5))
             nx, ny, nz = dims[s, 0], dims[s, 1], dims[s, 2]
             if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
                 continue
-            row = dims[s, 3] + (cx * ny + cy) * nz + cz
-            best, bd = nearest_from_cell(grids[row], pts, nb, loc[0], loc[1], loc[2])
+            rows[s] = dims[s, 3] + (cx * ny + cy) * nz + cz
+            lb[s] = lbs[rows[s]]
+        for _ in range(nseg):
+            s = -1
+            for k in range(nseg):  # the unsearched segment with the smallest bound
+                if rows[k] >= 0 and (s < 0 or lb[k] < lb[s]):
+                    s = k
+            if s < 0 or lb[s] > max_d or lb[s] > d_out[p]:
+                break
+            row = rows[s]
+            rows[s] = -1
+            best, bd = nearest_from_cell(grids[row], pts, nb, loc[s, 0], loc[s, 1], loc[s, 2])
             if best < 0:
                 continue
             bd = np.sqrt(bd)
@@ -160,13 +181,16 @@ def correspond_all(points, poses, pts, nrm, nb, grids, origins, dims, cells, cut
 
 
 @numba.njit(cache=True)
-def accumulate_rows(x, seg, D, r, w, axes, centres, first, H, g):  # pragma: no cover
+def accumulate_rows(x, seg, D, r, w, axes, centres, moves, H, g):  # pragma: no cover
     """H += sum w (D^T J)^T (D^T J), g += sum w (D^T J)^T r for world points x on segments seg.
 
-    D : (m, 3) direction of each scalar row (the row is D . (d x / d increment)).
+    D : (m, 3) direction of each scalar row (the row is D . (d x / d increment));
+    axes, centres : (n, 3) of the chain's coordinates; moves : (S, >= n) bool, coordinate j
+    moves segment s (``chain.MOVES``); H : (n, n) (upper triangle), g : (n,).
     """
     m = x.shape[0]
-    row = np.zeros(11)
+    n = axes.shape[0]
+    row = np.zeros(n)
     for p in range(m):
         if w[p] == 0.0:
             continue
@@ -174,8 +198,8 @@ def accumulate_rows(x, seg, D, r, w, axes, centres, first, H, g):  # pragma: no 
         row[0] = dx
         row[1] = dy
         row[2] = dz
-        for j in range(3, 11):
-            if seg[p] < first[j]:
+        for j in range(3, n):
+            if not moves[seg[p], j]:
                 row[j] = 0.0
                 continue
             ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
@@ -188,10 +212,10 @@ def accumulate_rows(x, seg, D, r, w, axes, centres, first, H, g):  # pragma: no 
             row[j] = dx * cx + dy * cy + dz * cz
         wp = w[p]
         rp = r[p]
-        for i in range(11):
+        for i in range(n):
             ri = row[i] * wp
             g[i] += ri * rp
-            for j in range(i, 11):
+            for j in range(i, n):
                 H[i, j] += ri * row[j]
     return H, g
 

@@ -29,7 +29,8 @@ from legmocap.tracking.terms import (
 
 __all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm", "with_coverage"]
 
-_STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 8)
+#: bound of one step: 5 cm of translation, 0.2 rad of rotation
+_STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 11)
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class FitStats:
     segment_inliers: np.ndarray
     free_space_rms_m: float = 0.0
     segment_coverage: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    left_inliers: int = 0  # data inliers of the left thigh (a 14-coordinate fit)
 
     @property
     def score(self) -> float:
@@ -82,14 +84,15 @@ def with_coverage(stats: FitStats, explained: np.ndarray, tested: np.ndarray,
     with np.errstate(invalid="ignore", divide="ignore"):
         per_segment = np.where(tested >= MIN_TESTED, explained / np.maximum(tested, 1), np.nan)
     return FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
-                    free_space_rms_m, per_segment)  # fmt: skip
+                    free_space_rms_m, per_segment, stats.left_inliers)  # fmt: skip
 
 
 def fit_stats(
     distances: np.ndarray, segment: np.ndarray, n_points: int, inlier_m: float
 ) -> FitStats:
-    """Statistics of the data-to-model matches (inliers: matched within inlier_m)."""
-    inl = np.isfinite(distances) & (distances <= inlier_m) & (segment >= 0)
+    """Statistics of the data-to-model matches of the leg (inliers: matched within inlier_m;
+    the left thigh's matches, segment 4, are not the leg's fit)."""
+    inl = np.isfinite(distances) & (distances <= inlier_m) & (segment >= 0) & (segment < 4)
     n_in = int(inl.sum())
     rmse = float(np.sqrt(np.mean(distances[inl] ** 2))) if n_in else float("inf")
     seg_rmse = np.full(4, np.nan)
@@ -99,7 +102,8 @@ def fit_stats(
         seg_n[k] = int(m.sum())
         if seg_n[k]:
             seg_rmse[k] = float(np.sqrt(np.mean(distances[m] ** 2)))
-    return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n)
+    left = np.isfinite(distances) & (distances <= inlier_m) & (segment == 4)
+    return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n, left_inliers=int(left.sum()))
 
 
 def solve_lm(
@@ -119,14 +123,26 @@ def solve_lm(
 ) -> SolveResult:
     """Fit q to one frame starting from q0.
 
-    free : (11,) bool coordinates that may move (default all); q_pred : the temporal prior's
-    prediction (None: no prior); pose_prior : (q_ref (11,), weights (11,)) a pull of single
-    coordinates toward q_ref (weights relative to the data term, rotations through the
-    priors' lever arm); q_anchor : the trial's first pose, anchor of the pelvis yaw
+    q0 : (11,) or (14,); when the index holds the left thigh (a fifth segment) the fit is in
+    14 coordinates (``chain.ChainState``), an (11,) q0 or q_pred then taking the left hip's
+    from q_pred, else the scan pose (0). free : (11,) or (14,) bool coordinates that may
+    move (default all; the left hip follows the hip's free[6]); q_pred : the temporal
+    prior's prediction (None: no prior); pose_prior : (q_ref (11,), weights (11,)) a pull of
+    single coordinates toward q_ref (weights relative to the data term, rotations through
+    the priors' lever arm); q_anchor : the trial's first pose, anchor of the pelvis yaw
     (``pelvis_anchor_weight``). Returns the fit and its statistics at the last evaluation.
     """
-    q = np.array(q0, float)
-    free = np.ones(11, bool) if free is None else np.asarray(free, bool)
+    n = 14 if len(index.segments) > 4 else 11
+    left0 = np.zeros(3)
+    if q_pred is not None and len(q_pred) == 14:
+        left0 = np.asarray(q_pred, float)[11:14]
+    q = _sized(q0, n, left0)
+    q_pred = None if q_pred is None else _sized(q_pred, n, q[11:14] if n == 14 else None)
+    free = np.ones(n, bool) if free is None else np.asarray(free, bool)
+    if len(free) < n:
+        free = np.r_[free, np.full(n - len(free), free[6])]
+    if n == 14 and not config.left_hip_rotation:
+        free[13] = False
     iters = config.max_iterations if max_iterations is None else max_iterations
     converged = False
     lam = config.lm_damping
@@ -146,16 +162,16 @@ def solve_lm(
             H += k * Hm
             g += k * gm
         stats = with_coverage(stats, n_expl, n_test, rms)
-        Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor)
+        Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor, stats.left_inliers)
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])
             g += Ap.T @ (wp * rp)
         if pose_prior is not None:
             q_ref, w_ref = pose_prior
-            e = increment_between(q_ref, q)
+            e = increment_between(q_ref[:11], q[:11])
             lev2 = np.r_[np.ones(3), np.full(8, LEVER_M**2)]
             H[np.diag_indices(11)] += scale * w_ref * lev2
-            g += scale * w_ref * lev2 * e
+            g[:11] += scale * w_ref * lev2 * e[:11]
         H = H[np.ix_(free, free)]
         g = g[free]
         if not np.any(H):
@@ -165,16 +181,28 @@ def solve_lm(
             step = -np.linalg.solve(H, g)
         except np.linalg.LinAlgError:
             break
-        delta = np.zeros(11)
+        delta = np.zeros(n)
         delta[free] = step
-        over = np.max(np.abs(delta) / _STEP_LIMIT)
+        over = np.max(np.abs(delta) / _STEP_LIMIT[:n])
         if over > 1.0:
             delta /= over
         q = apply_increment(q, delta)
-        size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:]).max())
+        # converged when the leg's step is small (the left thigh, an aid, may still creep)
+        size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:11]).max())
         if size < config.convergence_step:
             converged = True
             break
     if stats is None:
         stats = FitStats(float("inf"), 0.0, np.full(4, np.nan), np.zeros(4, int))
     return SolveResult(q=q, converged=converged, iterations=it, stats=stats)
+
+
+def _sized(q: np.ndarray, n: int, left: np.ndarray | None) -> np.ndarray:
+    """q as n coordinates: the leg's 11, or those and the left hip's three (``left`` when
+    q has only the leg's)."""
+    q = np.array(q, float)
+    if len(q) == n:
+        return q
+    if len(q) > n:
+        return q[:n]
+    return np.r_[q, np.zeros(3) if left is None else left]

@@ -12,9 +12,9 @@
   point; the 2D registration term of Tagliasacchi et al. 2015).
 * priors: constant-velocity temporal prior and soft joint limits on q.
 
-Terms return the normal equations (H (11, 11), g (11,)) of their weighted rows in the
-increment coordinates of ``chain.py`` (accumulated by the compiled kernels of
-``kernels.py``); the priors return rows (A, r, w).
+Terms return the normal equations (H (n, n), g (n,)) of their weighted rows in the n = 11
+(or 14, with the left thigh) increment coordinates of ``chain.py`` (accumulated by the
+compiled kernels of ``kernels.py``); the priors return rows (A, r, w).
 """
 
 from __future__ import annotations
@@ -26,10 +26,9 @@ import numpy as np
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import rotvec_to_matrix
-from legmocap.tracking.chain import ChainState, increment_between
+from legmocap.tracking.chain import MOVES, ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import (
-    FIRST_SEGMENT,
     accumulate_rows,
     correspond_all,
     nearest_set_pixels,
@@ -50,6 +49,8 @@ __all__ = [
 JOINT_LIMITS_RAD = np.radians(
     np.array([[-35.0, 140.0], [-45.0, 50.0], [-55.0, 55.0], [-12.0, 165.0], [-55.0, 45.0]])
 )
+#: soft bounds of the left hip's q[11:14] (about the same axes: adduction mirrored)
+LEFT_HIP_LIMITS_RAD = np.radians(np.array([[-35.0, 140.0], [-50.0, 45.0], [-55.0, 55.0]]))
 #: lever arm (m) turning rotation coordinates into lengths in the priors
 LEVER_M = 0.1
 #: the coverage counts of a frame without a depth image (explained, tested per segment)
@@ -118,8 +119,8 @@ def robust_weights(r: np.ndarray, kernel: str, scale: float) -> np.ndarray:
 class DataTerm:
     """Normal equations of the data-to-model term plus the match statistics."""
 
-    H: np.ndarray  # (11, 11)
-    g: np.ndarray  # (11,)
+    H: np.ndarray  # (n, n)
+    g: np.ndarray  # (n,)
     weight_sum: float
     distances: np.ndarray  # (n,) distance of each data point to its match (inf: none)
     segment: np.ndarray  # (n,) segment of the match (-1: none)
@@ -129,7 +130,7 @@ def _accumulate(state: ChainState, x, seg, D, r, w, H, g) -> None:
     accumulate_rows(
         np.ascontiguousarray(x), seg.astype(np.int64), np.ascontiguousarray(D),
         np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(w, dtype=float),
-        state.axes, state.centres, FIRST_SEGMENT, H, g,
+        state.axes, state.centres, MOVES, H, g,
     )  # fmt: skip
 
 
@@ -147,7 +148,7 @@ def correspondences(
         pk = index.packed
         return correspond_all(
             np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(state.poses),
-            pk.points, pk.normals, pk.neighbours, pk.grids, pk.origins, pk.dims, pk.cells,
+            pk.points, pk.normals, pk.neighbours, pk.grids, pk.lbs, pk.origins, pk.dims, pk.cells,
             pk.cut_n, pk.cut_o, float(config.max_correspondence_m),
         )  # fmt: skip
     n = len(points)
@@ -202,17 +203,20 @@ def data_to_model(
     xm = xm_all[ok]
     nw = nw_all[ok]
     e = xm - p
-    counts = np.bincount(s, minlength=4).astype(float)
+    n_seg, n = len(state.poses), len(state.q)
+    counts = np.bincount(s, minlength=n_seg).astype(float)
     if config.weight_by_point_count and len(s):
         active = max(int(np.count_nonzero(counts)), 1)
         seg_w = len(s) / active / np.maximum(counts, 20.0)
     else:
-        seg_w = np.ones(4)
+        seg_w = np.ones(n_seg)
+    if n_seg > 4:
+        seg_w[4:] *= config.left_thigh_weight
     rw = robust_weights(np.linalg.norm(e, axis=1), config.robust_kernel, config.robust_scale_m)
     base = seg_w[s] * rw * taper
     alpha = config.point_to_plane_weight
-    H = np.zeros((11, 11))
-    g = np.zeros(11)
+    H = np.zeros((n, n))
+    g = np.zeros(n)
     if len(s):
         _accumulate(state, xm, s, nw, np.einsum("mj,mj->m", nw, e), alpha * base, H, g)
         if alpha < 1.0:
@@ -237,8 +241,9 @@ def model_to_data(
     foreground, n_explained (4,) lie within ``inlier_distance_m`` of the observed depth (the
     coverage).
     """
+    nq = len(state.q)
     if frame.depth_m is None or frame.foreground is None:
-        return np.zeros((11, 11)), np.zeros(11), 0, 0.0, _NO_COVER
+        return np.zeros((nq, nq)), np.zeros(nq), 0, 0.0, _NO_COVER
     xs, segs, tapers = [], [], []
     first = 0
     for k, si in enumerate(index.segments):
@@ -259,7 +264,7 @@ def model_to_data(
     keep = x[:, 2] > 0.1
     x, s, pw = x[keep], s[keep], pw[keep]
     if len(x) == 0:
-        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, _NO_COVER
+        return np.zeros((nq, nq)), np.zeros(nq), n_checked, 0.0, _NO_COVER
     u, v = intrinsics.project(x)
     ui = np.round(u).astype(int)
     vi = np.round(v).astype(int)
@@ -275,7 +280,11 @@ def model_to_data(
     occluded = fg & (d > 0) & (d < z - max(tau, config.inlier_distance_m))
     tested = (d > 0) & ~occluded
     explained = fg & (np.abs(z - d) <= max(tau, config.inlier_distance_m))
-    cover = (np.bincount(s[explained], minlength=4), np.bincount(s[tested], minlength=4))
+    leg = s < 4  # the coverage is the leg's (the left thigh is often hidden behind it)
+    cover = (
+        np.bincount(s[explained & leg], minlength=4)[:4],
+        np.bincount(s[tested & leg], minlength=4)[:4],
+    )
     xs_, ss_, Ds_, rs_, ws_ = [], [], [], [], []
     # (a) in front of the observed foreground surface: push back along the optical axis
     front = fg & (d > 0) & (z < d - tau)
@@ -314,18 +323,18 @@ def model_to_data(
             rs_.append(rr_)
             ws_.append(pw[free][ok])
     if not rs_:
-        return np.zeros((11, 11)), np.zeros(11), n_checked, 0.0, cover
+        return np.zeros((nq, nq)), np.zeros(nq), n_checked, 0.0, cover
     r = np.concatenate(rs_)
     w = robust_weights(r, config.robust_kernel, config.robust_scale_m) * np.concatenate(ws_)
-    H = np.zeros((11, 11))
-    g = np.zeros(11)
+    H = np.zeros((nq, nq))
+    g = np.zeros(nq)
     _accumulate(state, np.concatenate(xs_), np.concatenate(ss_), np.concatenate(Ds_), r, w, H, g)
     rms = float(np.sqrt(np.sum(r**2) / max(n_checked, 1)))
     return normal_equations(H), g, n_checked, rms, cover
 
 
 def _prior_robust_weights(r: np.ndarray, scale_m: float) -> np.ndarray:
-    """(11,) Huber IRLS weights of the temporal prior's residuals r (11,) (metres, rotations
+    """(n,) Huber IRLS weights of the temporal prior's residuals r (n,) (metres, rotations
     through the lever arm); 1 for the pelvis orientation, which leans on its prediction by
     design (its data cannot hold it). The constant-velocity prediction misses real
     accelerations by centimetres (the knee in swing, the pelvis at a contact change of
@@ -343,29 +352,42 @@ def prior_rows(
     config: TrackConfig,
     scale: float,
     q_anchor: np.ndarray | None = None,
+    left_inliers: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Temporal prior (toward q_pred, robust: ``prior_robust_scale_m``), the pelvis-yaw anchor
-    (toward q_anchor) and soft joint limits, weights relative to ``scale``."""
-    lever = np.array([1.0, 1, 1] + [LEVER_M] * 8)
+    (toward q_anchor; fading out as the left thigh's data inliers ``left_inliers`` reach
+    ``left_thigh_observes_inliers``), soft joint limits and, for a 14-coordinate q whose
+    left thigh has no data, the left hip's pull toward the scan pose; weights relative to
+    ``scale``."""
+    left_hidden = len(q) > 11 and left_inliers < config.min_segment_inliers
+    anchor_w = config.pelvis_anchor_weight
+    if len(q) > 11 and config.left_thigh_observes_inliers > 0:
+        # the left thigh seen in front of or behind the leg observes the yaw (gait)
+        anchor_w *= max(0.0, 1.0 - left_inliers / config.left_thigh_observes_inliers)
+    n = len(q)
+    lever = np.array([1.0, 1, 1] + [LEVER_M] * (n - 3))
     rows_A, rows_r, rows_w = [], [], []
-    if q_anchor is not None and config.pelvis_anchor_weight > 0:
+    if q_anchor is not None and anchor_w > 0:
         # the pelvis yaw (about its superior Y axis) is not observed from a lateral view:
         # without an anchor it creeps (static trial: 1.2 deg in 2 s)
         Rp_t = rotvec_to_matrix(q[3:6]).T
         e_local = Rp_t @ increment_between(q_anchor, q)[3:6]
-        A = np.zeros((1, 11))
+        A = np.zeros((1, n))
         A[0, 3:6] = LEVER_M * Rp_t[1]
         rows_A.append(A)
         rows_r.append(np.array([LEVER_M * e_local[1]]))
-        rows_w.append(np.array([config.pelvis_anchor_weight * scale]))
+        rows_w.append(np.array([anchor_w * scale]))
     if q_pred is not None and (config.temporal_prior_weight > 0 or config.pelvis_prior_weight > 0):
         e = increment_between(q_pred, q)
-        w = np.full(11, config.temporal_prior_weight * scale)
+        w = np.full(n, config.temporal_prior_weight * scale)
         # the pelvis is the least observed segment in a lateral view (its far side is never
         # seen, most of its near side is cut off at the hip): its orientation leans harder
         # on the prediction
         w[3:6] = max(config.pelvis_prior_weight, config.temporal_prior_weight) * scale
         w[5] = max(config.pelvis_tilt_prior_weight, config.temporal_prior_weight) * scale
+        if n > 11:  # the left thigh observes the yaw (the anchor holds it while unseen)
+            w[3] = max(config.left_thigh_list_prior_weight, config.temporal_prior_weight) * scale
+            w[4] = max(config.left_thigh_yaw_prior_weight, config.temporal_prior_weight) * scale
         A = np.diag(lever)
         r = lever * e
         # pelvis rows about the pelvis's own axes (X anterior, Y superior, Z lateral)
@@ -375,17 +397,27 @@ def prior_rows(
         rows_A.append(A)
         rows_r.append(r)
         rows_w.append(w * _prior_robust_weights(r, config.prior_robust_scale_m))
+    if n > 11 and left_hidden and config.left_hip_rest_weight > 0:
+        # the left thigh is often hidden behind the leg (standing): unseen, it returns to
+        # the scan's standing pose instead of wandering off its data's reach (no pull while
+        # it has data: gait swings it by +-25 deg)
+        A = np.zeros((3, n))
+        A[np.arange(3), np.arange(11, 14)] = LEVER_M
+        rows_A.append(A)
+        rows_r.append(LEVER_M * q[11:14])
+        rows_w.append(np.full(3, config.left_hip_rest_weight * scale))
     if config.joint_limit_weight > 0:
-        lo, hi = JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1]
-        qj = q[6:11]
+        limits = JOINT_LIMITS_RAD if n == 11 else np.vstack([JOINT_LIMITS_RAD, LEFT_HIP_LIMITS_RAD])
+        lo, hi = limits[:, 0], limits[:, 1]
+        qj = q[6:n]
         over = np.where(qj > hi, qj - hi, np.where(qj < lo, qj - lo, 0.0))
         hit = np.flatnonzero(over)
         if len(hit):
-            A = np.zeros((len(hit), 11))
+            A = np.zeros((len(hit), n))
             A[np.arange(len(hit)), 6 + hit] = LEVER_M
             rows_A.append(A)
             rows_r.append(LEVER_M * over[hit])
             rows_w.append(np.full(len(hit), config.joint_limit_weight * scale))
     if not rows_A:
-        return np.zeros((0, 11)), np.zeros(0), np.zeros(0)
+        return np.zeros((0, n)), np.zeros(0), np.zeros(0)
     return np.concatenate(rows_A), np.concatenate(rows_r), np.concatenate(rows_w)

@@ -136,6 +136,7 @@ class Tracker:
             margin_m=config.max_correspondence_m,
             model_samples=config.model_samples,
             hip_taper_m=config.hip_taper_m,
+            left_thigh=config.left_thigh and config.solver == "lm",
         )
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
@@ -274,8 +275,11 @@ class Tracker:
         if not self._hold_pelvis:
             return cfg
         w = cfg.pelvis_hold_weight
+        # with the left thigh the yaw stays free (the thigh observes it, or the anchor holds it)
         return replace(cfg, pelvis_prior_weight=max(w, cfg.pelvis_prior_weight),
-                       pelvis_tilt_prior_weight=max(w, cfg.pelvis_tilt_prior_weight))  # fmt: skip
+                       pelvis_tilt_prior_weight=max(w, cfg.pelvis_tilt_prior_weight),
+                       left_thigh_list_prior_weight=max(w, cfg.left_thigh_list_prior_weight),
+                       )  # fmt: skip
 
     # -- one frame ----------------------------------------------------------------------
     def step(self, cloud) -> FrameFit:
@@ -321,7 +325,10 @@ class Tracker:
             int(res.stats.segment_inliers[0]) < self.config.pelvis_hold_inliers
             and np.degrees(res.q[6]) <= self.config.pelvis_hold_max_hip_flexion_deg
         )
-        if self._anchor is None:
+        observed = 0 < self.config.left_thigh_observes_inliers <= res.stats.left_inliers
+        if self._anchor is None or observed:
+            # the yaw anchor: the trial's first pose, or the last whose yaw the left thigh
+            # observed (gait: the anchor then holds it only while the legs cross)
             self._anchor = res.q.copy()
         if status == "tracked":
             self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
@@ -361,7 +368,7 @@ class Tracker:
     def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool) -> FrameFit:
         s = res.stats
         return FrameFit(
-            q=res.q.copy() if keep_q else np.full(N_COORDINATES, np.nan),
+            q=res.q[:N_COORDINATES].copy() if keep_q else np.full(N_COORDINATES, np.nan),
             status=status,
             converged=bool(res.converged),
             iterations=int(res.iterations),

@@ -1,0 +1,97 @@
+"""The left thigh in the chain (14 coordinates): its Jacobians and normal equations, and the
+pelvis yaw its view observes (which the leg's lateral view alone does not)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
+
+from legmocap.config import TrackConfig
+from legmocap.geometry.rotations import rotvec_to_matrix
+from legmocap.models.articulated import forward_kinematics, left_thigh_pose
+from legmocap.tracking import Tracker, terms
+from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
+
+
+@pytest.fixture(scope="module")
+def leg2():
+    return make_model(left_thigh=True)
+
+
+def _q14(model, t_s: float) -> np.ndarray:
+    """Gait-like: the hips swing in antiphase (+-20 deg) and the pelvis yaws +-5 deg."""
+    s = np.sin(2 * np.pi * t_s)
+    q = pose(model, hip_deg=(20 * s, 0, 0), knee_deg=25 + 20 * s, ankle_deg=5 * s,
+             pelvis_rot_deg=(0.0, 5.0 * s, 0.0))  # fmt: skip
+    return np.r_[q, np.radians([-20 * s, 0.0, 0.0])]
+
+
+def _poses(model, q):
+    P = forward_kinematics(model, q)
+    return np.concatenate([P, left_thigh_pose(model, P[0], q[11:14])[None]])
+
+
+def test_left_thigh_jacobian_matches_finite_differences(leg2):
+    model, _ = leg2
+    q = _q14(model, 0.2)
+    q[11:14] += np.radians([3.0, 4.0, 6.0])
+    st = chain_state(model, q)
+    assert st.poses.shape == (5, 4, 4)
+    np.testing.assert_allclose(st.poses, _poses(model, q), atol=1e-12)
+    for k, seg in enumerate(list(model.segments) + [model.left_thigh]):
+        y = seg.points_m[:5]
+        x = y @ st.poses[k, :3, :3].T + st.poses[k, :3, 3]
+        J = point_jacobian(st, x, np.full(5, k))
+        for j in range(14):
+            d = np.zeros(14)
+            d[j] = 1e-7
+            P = _poses(model, apply_increment(q, d))[k]
+            num = (y @ P[:3, :3].T + P[:3, 3] - x) / 1e-7
+            np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
+        # the leg's hinges and hip do not move the left thigh, the left hip moves it alone
+        moved = np.abs(J).max(axis=(0, 1)) > 0
+        assert moved[6:11].any() == (1 <= k <= 3) and moved[11:13].all() == (k == 4)
+
+
+def test_compiled_normal_equations_match_the_jacobian(leg2):
+    model, _ = leg2
+    st = chain_state(model, _q14(model, 0.4))
+    rng = np.random.default_rng(1)
+    m = 60
+    seg = rng.integers(0, 5, m)
+    x = rng.normal(size=(m, 3)) * 0.1 + [0.0, 0.0, 1.5]
+    D, r, w = rng.normal(size=(m, 3)), rng.normal(size=m), rng.random(m)
+    H, g = np.zeros((14, 14)), np.zeros(14)
+    terms._accumulate(st, x, seg, D, r, w, H, g)
+    rows = np.einsum("mi,mij->mj", D, point_jacobian(st, x, seg))
+    np.testing.assert_allclose(terms.normal_equations(H), rows.T @ (rows * w[:, None]), atol=1e-9)
+    np.testing.assert_allclose(g, rows.T @ (w * r), atol=1e-9)
+
+
+def _yaw_errors_deg(model, dense, config) -> np.ndarray:
+    tracker = Tracker(model, config, INTRINSICS)
+    errors = []
+    for i in range(31):
+        t = i / 30.0
+        q = _q14(model, t)
+        fit = tracker.step(render_cloud(model, dense, q, time_s=t))
+        assert fit.status in ("tracked", "reinitialised") and fit.q.shape == (11,)
+        E = rotvec_to_matrix(q[3:6]).T @ rotvec_to_matrix(fit.q[3:6])
+        errors.append(np.degrees(np.arctan2(E[0, 2], E[2, 2])))  # about the pelvis's Y
+    return np.abs(errors)
+
+
+def test_the_left_thigh_observes_the_pelvis_yaw(leg2):
+    """Noise-free gait-like frames: with the left thigh the yaw follows most of its +-5 deg;
+    the leg alone leaves it near the first frame's (held by the yaw anchor). (This smooth
+    synthetic thigh, a tapered elliptic cylinder, observes it less well than a body's:
+    1.5 deg RMS here, 0.6-0.8 deg hip rotation on the simulator's gait.)"""
+    model, dense = leg2
+    with_left = _yaw_errors_deg(model, dense, TrackConfig())
+    without = _yaw_errors_deg(model, dense, dataclasses.replace(TrackConfig(), left_thigh=False))
+    rms_with, rms_without = np.sqrt(np.mean(with_left**2)), np.sqrt(np.mean(without**2))
+    assert rms_with < 2.0 and rms_with < 0.6 * rms_without, (rms_with, rms_without)
+    assert without.max() > 4.0, without.round(2)
