@@ -62,7 +62,7 @@ class SegmentIndex:
     grid_cell_m: float = 0.0
     grid: np.ndarray | None = None  # (nx, ny, nz, k) int32, -1 = none
     neighbours: np.ndarray | None = None  # (n, 8) model-point neighbour graph (refinement)
-    grid_lb: np.ndarray | None = None  # (nx, ny, nz) lower bound of the distance to the surface
+    grid_lb: np.ndarray | None = None  # (nx, ny, nz) uint8 lower bound (mm) of the distance
 
     def build_grid(self, cell_m: float, margin_m: float, n_candidates: int) -> None:
         """Precompute the candidate field over the bounding box grown by margin_m.
@@ -94,7 +94,9 @@ class SegmentIndex:
         self.grid = grid.reshape(*dims, n_candidates)
         # a point of a cell and a model point lie within half a cell diagonal of their
         # cells' centres, which are at least the transform's distance apart
-        self.grid_lb = np.maximum(dist - np.sqrt(3.0) * cell_m, 0.0)
+        # (whole millimetres, rounded down: one byte per cell, little memory traffic)
+        lb_mm = np.floor(1e3 * np.maximum(dist - np.sqrt(3.0) * cell_m, 0.0))
+        self.grid_lb = np.minimum(lb_mm, 255).astype(np.uint8)
         _, nb = self.tree.query(self.points, k=min(9, len(self.points)))
         self.neighbours = np.asarray(nb, np.int32).reshape(len(self.points), -1)
         self.grid_origin = lo

@@ -57,7 +57,7 @@ def pack_index(segments) -> PackedIndex:
     for j, s in enumerate(segments):
         cut_n[j, : len(s.cut_offsets)] = s.cut_normals
         cut_o[j, : len(s.cut_offsets)] = s.cut_offsets
-    lbs = np.concatenate([s.grid_lb.reshape(-1) for s in segments]).astype(np.float64)
+    lbs = np.concatenate([s.grid_lb.reshape(-1) for s in segments]).astype(np.uint8)
     return PackedIndex(pts, nrm, nb, np.concatenate(grids).astype(np.int32), lbs, origins,
                        dims, cells, cut_n, cut_o)  # fmt: skip
 
@@ -99,8 +99,8 @@ def correspond_all(points, poses, pts, nrm, nb, grids, lbs, origins, dims, cells
                    max_d):  # pragma: no cover  # fmt: skip
     """Per data point: segment (-1), global model index, distance, world model point/normal.
 
-    ``lbs`` (one per field cell): a lower bound on the distance from any point of the cell
-    to the segment's surface; segments are searched nearest bound first and skipped once
+    ``lbs`` (one per field cell, uint8 mm): a lower bound on the distance from any point of
+    the cell to the segment's surface; segments are searched nearest bound first and skipped once
     their bound exceeds the best match found (the result is the full search's).
     """
     n = points.shape[0]
@@ -142,7 +142,7 @@ def correspond_all(points, poses, pts, nrm, nb, grids, lbs, origins, dims, cells
             if cx < 0 or cy < 0 or cz < 0 or cx >= nx or cy >= ny or cz >= nz:
                 continue
             rows[s] = dims[s, 3] + (cx * ny + cy) * nz + cz
-            lb[s] = lbs[rows[s]]
+            lb[s] = 1e-3 * lbs[rows[s]]
         for _ in range(nseg):
             s = -1
             for k in range(nseg):  # the unsearched segment with the smallest bound
