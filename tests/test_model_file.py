@@ -107,8 +107,10 @@ def test_describe_names_segments_centres_and_inputs(model, tmp_path):
     path = write_model(tmp_path / "m.h5", model, Config())
     text = describe(path)
     for word in ("legmocap model", "S07", "pelvis", "foot", "RHJC", "RKJC", "knee flexion",
-                 "scan.ply", "abababab"):  # fmt: skip
+                 "scan.ply", "abababab", "left thigh"):  # fmt: skip
         assert word in text, word
+    right_only = write_model(tmp_path / "r.h5", dataclasses.replace(model, left_thigh=None))
+    assert "no left thigh" in describe(right_only)
 
 
 def test_bad_files_give_one_line_errors(model, tmp_path):

@@ -275,6 +275,11 @@ def describe(path: str | Path) -> str:
             f"  {seg.name:<6} {len(seg.points_m):>6} points, markers {markers}; "
             f"cut by {', '.join(p.neighbour for p in seg.cut_planes) or '-'}"
         )
+    if model.left_thigh is None:
+        lines.append("  no left thigh (the scan shows too little of it): pelvis yaw from the leg")
+    else:
+        lines.append(f"  left thigh {len(model.left_thigh.points_m)} points (fitted by the tracker "
+                     "to observe the pelvis yaw; not reported)")  # fmt: skip
     jc = {}
     for seg in model.segments:
         for n in ("RHJC", "RKJC", "RAJC"):
