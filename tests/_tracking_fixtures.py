@@ -323,3 +323,26 @@ def empty_cloud(time_s: float, intrinsics: CameraIntrinsics = INTRINSICS) -> Pro
         foreground=np.zeros(shape, bool),
         time_s=float(time_s),
     )
+
+
+def finite_difference_jacobians(model: ArticulatedModel, q: np.ndarray, poses_at) -> list:
+    """Check ``chain.point_jacobian`` at q against finite differences of ``poses_at(q)``
+    ((S, 4, 4) segment poses; the left thigh fifth when q has 14 coordinates) on five
+    points of each segment; returns the analytic Jacobians (5, 3, n) per segment."""
+    from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
+
+    st = chain_state(model, q)
+    segments = list(model.segments) + ([model.left_thigh] if len(q) > 11 else [])
+    out = []
+    for k, seg in enumerate(segments):
+        y = seg.points_m[:5]
+        x = y @ st.poses[k, :3, :3].T + st.poses[k, :3, 3]
+        J = point_jacobian(st, x, np.full(5, k))
+        for j in range(len(q)):
+            d = np.zeros(len(q))
+            d[j] = 1e-7
+            P = poses_at(apply_increment(q, d))[k]
+            num = (y @ P[:3, :3].T + P[:3, 3] - x) / 1e-7
+            np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
+        out.append(J)
+    return out

@@ -7,13 +7,19 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
+from _tracking_fixtures import (
+    INTRINSICS,
+    finite_difference_jacobians,
+    make_model,
+    pose,
+    render_cloud,
+)
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.models.articulated import forward_kinematics, left_thigh_pose
 from legmocap.tracking import Tracker, terms
-from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
+from legmocap.tracking.chain import chain_state, point_jacobian
 
 
 @pytest.fixture(scope="module")
@@ -41,16 +47,7 @@ def test_left_thigh_jacobian_matches_finite_differences(leg2):
     st = chain_state(model, q)
     assert st.poses.shape == (5, 4, 4)
     np.testing.assert_allclose(st.poses, _poses(model, q), atol=1e-12)
-    for k, seg in enumerate(list(model.segments) + [model.left_thigh]):
-        y = seg.points_m[:5]
-        x = y @ st.poses[k, :3, :3].T + st.poses[k, :3, 3]
-        J = point_jacobian(st, x, np.full(5, k))
-        for j in range(14):
-            d = np.zeros(14)
-            d[j] = 1e-7
-            P = _poses(model, apply_increment(q, d))[k]
-            num = (y @ P[:3, :3].T + P[:3, 3] - x) / 1e-7
-            np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
+    for k, J in enumerate(finite_difference_jacobians(model, q, lambda q: _poses(model, q))):
         # the leg's hinges and hip do not move the left thigh, the left hip moves it alone
         moved = np.abs(J).max(axis=(0, 1)) > 0
         assert moved[6:11].any() == (1 <= k <= 3) and moved[11:13].all() == (k == 4)

@@ -6,14 +6,20 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
+from _tracking_fixtures import (
+    INTRINSICS,
+    finite_difference_jacobians,
+    make_model,
+    pose,
+    render_cloud,
+)
 
 from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 from legmocap.models.articulated import forward_kinematics
 from legmocap.tracking import FrameFit, Tracker
-from legmocap.tracking.chain import apply_increment, chain_state, point_jacobian
+from legmocap.tracking.chain import chain_state
 from legmocap.tracking.closest import model_index
 from legmocap.tracking.complex import full_to_q, q_to_full
 from legmocap.tracking.lm import FitStats
@@ -115,18 +121,7 @@ def test_initial_pose_is_used_when_it_fits(leg):
 
 def test_analytic_jacobian_matches_finite_differences(leg):
     model, _ = leg
-    q = motion(model, 0.3)
-    st = chain_state(model, q)
-    for k, seg in enumerate(model.segments):
-        y = seg.points_m[:5]
-        x = y @ st.poses[k, :3, :3].T + st.poses[k, :3, 3]
-        J = point_jacobian(st, x, np.full(5, k))
-        for j in range(11):
-            d = np.zeros(11)
-            d[j] = 1e-7
-            P = forward_kinematics(model, apply_increment(q, d))[k]
-            num = (y @ P[:3, :3].T + P[:3, 3] - x) / 1e-7
-            np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
+    finite_difference_jacobians(model, motion(model, 0.3), lambda q: forward_kinematics(model, q))
 
 
 def test_compiled_closest_points_agree_with_kdtree(leg):
