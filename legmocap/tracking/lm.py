@@ -148,6 +148,7 @@ def solve_lm(
     lam = config.lm_damping
     stats = None
     it = 0
+    prev = None
     for it in range(1, iters + 1):  # noqa: B007 (reported as iterations)
         state = chain_state(model, q)
         dt = data_to_model(state, index, frame.points, config)
@@ -186,6 +187,15 @@ def solve_lm(
         over = np.max(np.abs(delta) / _STEP_LIMIT[:n])
         if over > 1.0:
             delta /= over
+        if (
+            prev is not None
+            and it >= 4
+            and np.linalg.norm(delta + prev) < 0.2 * np.linalg.norm(delta)
+        ):
+            # the step undoes the last one: a two-state cycle (correspondences or silhouette
+            # pixels flipping between the states) that more iterations only repeat
+            break
+        prev = delta
         q = apply_increment(q, delta)
         # converged when the leg's step is small (the left thigh, an aid, may still creep)
         size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:11]).max())
