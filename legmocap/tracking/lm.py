@@ -29,6 +29,8 @@ from legmocap.tracking.terms import (
 
 __all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm", "with_coverage"]
 
+#: consecutive steps undoing the previous one that stop a fit (a two-state cycle)
+CYCLE_REVERSALS = 2
 #: bound of one step: 5 cm of translation, 0.2 rad of rotation
 _STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 11)
 
@@ -148,7 +150,7 @@ def solve_lm(
     lam = config.lm_damping
     stats = None
     it = 0
-    prev = None
+    prev, reversals = None, 0
     for it in range(1, iters + 1):  # noqa: B007 (reported as iterations)
         state = chain_state(model, q)
         dt = data_to_model(state, index, frame.points, config)
@@ -187,11 +189,9 @@ def solve_lm(
         over = np.max(np.abs(delta) / _STEP_LIMIT[:n])
         if over > 1.0:
             delta /= over
-        if (
-            prev is not None
-            and it >= 4
-            and np.linalg.norm(delta + prev) < 0.2 * np.linalg.norm(delta)
-        ):
+        undoes = prev is not None and np.linalg.norm(delta + prev) < 0.2 * np.linalg.norm(delta)
+        reversals = reversals + 1 if undoes else 0
+        if it >= 4 and reversals >= CYCLE_REVERSALS:
             # the step undoes the last one: a two-state cycle (correspondences or silhouette
             # pixels flipping between the states) that more iterations only repeat
             break
