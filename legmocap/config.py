@@ -203,7 +203,7 @@ class TrackConfig:
     left_thigh: bool = _opt(
         True,
         "fit the model's left thigh too (default solver): seen in front of or behind the leg, "
-        "it observes the pelvis's yaw and list, which the leg's lateral view barely does",
+        "it observes the pelvis's yaw, which the leg's lateral view barely does",
     )
     left_thigh_weight: float = _opt(
         1.0, "weight of the left thigh's data relative to a leg segment's", ge=0

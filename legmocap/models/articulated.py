@@ -44,6 +44,7 @@ __all__ = [
     "ArticulatedModel",
     "forward_kinematics",
     "left_thigh_pose",
+    "left_thigh_rest",
     "marker_positions",
 ]
 
@@ -168,11 +169,17 @@ def left_thigh_pose(model: ArticulatedModel, T_camera_pelvis: np.ndarray,
     """``T_camera_left_thigh`` (4, 4) for the pelvis pose (4, 4) and the left hip's Cardan
     angles (3,) ``R_pelvis_left_thigh = Rz Rx Ry`` (0 at the scan pose), rotating about LHJC
     (the left thigh's origin). Requires ``model.left_thigh``."""
-    assert model.left_thigh is not None
-    T0 = invert_transform(model.segments[0].T_scan_segment) @ model.left_thigh.T_scan_segment
+    T0 = left_thigh_rest(model)
     a = np.asarray(left_hip_rad, float)
     R = T0[:3, :3] @ rot_zxy(a[0], a[1], a[2])
     return np.asarray(T_camera_pelvis, float) @ make_transform(R, T0[:3, 3])
+
+
+def left_thigh_rest(model: ArticulatedModel) -> np.ndarray:
+    """``T_pelvis_left_thigh`` (4, 4) at the scan pose (left hip angles 0). Requires
+    ``model.left_thigh``."""
+    assert model.left_thigh is not None
+    return invert_transform(model.segments[0].T_scan_segment) @ model.left_thigh.T_scan_segment
 
 
 def marker_positions(

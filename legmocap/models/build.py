@@ -241,9 +241,8 @@ def _left_thigh(
     """The left thigh (between the mirrored hip and knee planes), in a frame at LHJC with the
     pelvis's axes; None when the scan holds fewer than ``config.min_segment_points`` of it
     or they span less than half the thigh's length (a scan of the right leg only). No
-    landmark marks it: LHJC is RHJC mirrored about the
-    midsagittal plane (Harrington et al.'s regression is symmetric), its long axis the
-    mirrored RHJC -> RKJC."""
+    landmark marks it: LHJC is RHJC mirrored about the midsagittal plane (Harrington et al.'s
+    regression is symmetric), its long axis the mirrored RHJC -> RKJC."""
     mask = left_thigh_mask(points_m, planes)
     if int(mask.sum()) < config.min_segment_points:
         log.info("the scan shows %d points of the left thigh: no left thigh in the model",

@@ -16,8 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rot_zxy, rotvec_to_matrix
-from legmocap.models.articulated import ArticulatedModel, forward_kinematics, left_thigh_pose
+from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rotvec_to_matrix
+from legmocap.models.articulated import (
+    ArticulatedModel,
+    forward_kinematics,
+    left_thigh_pose,
+    left_thigh_rest,
+)
 
 __all__ = ["ChainState", "chain_state", "point_jacobian", "apply_increment", "continuous_rotvec"]
 
@@ -59,12 +64,8 @@ def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
     centres = np.zeros((n, 3))
     axes[3:6] = np.eye(3)
     centres[3:6] = tp
-    hip = Rp @ model.hip_in_pelvis_m + tp
-    rz = rot_z(q[6])
-    axes[6] = Rp[:, 2]
-    axes[7] = Rp @ rz[:, 0]
-    axes[8] = Rp @ rz @ rot_x(q[7])[:, 1]
-    centres[6:9] = hip
+    axes[6:9] = _cardan_axes(Rp, q[6], q[7])
+    centres[6:9] = Rp @ model.hip_in_pelvis_m + tp
     Rt, tt = poses[1, :3, :3], poses[1, :3, 3]
     axes[9] = -(Rt @ model.knee_axis_thigh)
     centres[9] = Rt @ model.knee_in_thigh_m + tt
@@ -73,15 +74,17 @@ def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
     centres[10] = Rs @ model.ankle_in_shank_m + ts
     if n > 11:
         T_left = left_thigh_pose(model, poses[0], q[LEFT_HIP])
-        R0 = Rp.T @ T_left[:3, :3] @ rot_zxy(*q[LEFT_HIP]).T  # pelvis -> left thigh at 0
-        Rl = Rp @ R0
-        lz = rot_z(q[11])
-        axes[11] = Rl[:, 2]
-        axes[12] = Rl @ lz[:, 0]
-        axes[13] = Rl @ lz @ rot_x(q[12])[:, 1]
-        centres[11:14] = T_left[:3, 3]
+        axes[LEFT_HIP] = _cardan_axes(Rp @ left_thigh_rest(model)[:3, :3], q[11], q[12])
+        centres[LEFT_HIP] = T_left[:3, 3]
         poses = np.concatenate([poses, T_left[None]])
     return ChainState(q=q, poses=poses, axes=axes, centres=centres)
+
+
+def _cardan_axes(R: np.ndarray, a: float, b: float) -> np.ndarray:
+    """(3, 3) world axes of a joint ``R Rz(a) Rx(b) Ry(c)`` (rows: Z, then the rotated X, then
+    the twice-rotated Y), R the proximal frame's orientation at the joint's zero."""
+    rz = rot_z(a)
+    return np.stack([R[:, 2], R @ rz[:, 0], R @ rz @ rot_x(b)[:, 1]])
 
 
 def point_jacobian(state: ChainState, x: np.ndarray, segment: np.ndarray) -> np.ndarray:

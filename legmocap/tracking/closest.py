@@ -138,6 +138,11 @@ class ModelIndex:
     #: segments in order): the hip taper, 1 elsewhere
     point_weights: np.ndarray | None = None
 
+    @property
+    def offsets(self) -> np.ndarray:
+        """(S,) global index of each segment's first model point (segments in order)."""
+        return np.cumsum([0] + [len(s.points) for s in self.segments[:-1]])
+
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}
 

@@ -94,7 +94,8 @@ def fit_stats(
 ) -> FitStats:
     """Statistics of the data-to-model matches of the leg (inliers: matched within inlier_m;
     the left thigh's matches, segment 4, are not the leg's fit)."""
-    inl = np.isfinite(distances) & (distances <= inlier_m) & (segment >= 0) & (segment < 4)
+    close = np.isfinite(distances) & (distances <= inlier_m)
+    inl = close & (segment >= 0) & (segment < 4)
     n_in = int(inl.sum())
     rmse = float(np.sqrt(np.mean(distances[inl] ** 2))) if n_in else float("inf")
     seg_rmse = np.full(4, np.nan)
@@ -104,8 +105,8 @@ def fit_stats(
         seg_n[k] = int(m.sum())
         if seg_n[k]:
             seg_rmse[k] = float(np.sqrt(np.mean(distances[m] ** 2)))
-    left = np.isfinite(distances) & (distances <= inlier_m) & (segment == 4)
-    return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n, left_inliers=int(left.sum()))
+    left = int(np.count_nonzero(close & (segment == 4)))
+    return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n, left_inliers=left)
 
 
 def solve_lm(

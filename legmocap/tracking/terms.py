@@ -157,9 +157,7 @@ def correspondences(
     best_i = np.full(n, -1)
     xm_out = np.zeros((n, 3))
     nw_out = np.zeros((n, 3))
-    offset = 0
-    for k, si in enumerate(index.segments):
-        first, offset = offset, offset + len(si.points)
+    for k, (si, first) in enumerate(zip(index.segments, index.offsets, strict=True)):
         T = state.poses[k]
         R, t = T[:3, :3], T[:3, 3]
         local = (points - t) @ R
@@ -245,8 +243,7 @@ def model_to_data(
     if frame.depth_m is None or frame.foreground is None:
         return np.zeros((nq, nq)), np.zeros(nq), 0, 0.0, _NO_COVER
     xs, segs, tapers = [], [], []
-    first = 0
-    for k, si in enumerate(index.segments):
+    for k, (si, first) in enumerate(zip(index.segments, index.offsets, strict=True)):
         sel = index.sample_idx[k]
         R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
         x = si.points[sel] @ R.T + t
@@ -256,7 +253,6 @@ def model_to_data(
         segs.append(np.full(int(front.sum()), k))
         if index.point_weights is not None:
             tapers.append(index.point_weights[first + sel[front]])
-        first += len(si.points)
     x = np.concatenate(xs)
     s = np.concatenate(segs)
     pw = np.concatenate(tapers) if tapers else np.ones(len(x))
@@ -359,12 +355,12 @@ def prior_rows(
     ``left_thigh_observes_inliers``), soft joint limits and, for a 14-coordinate q whose
     left thigh has no data, the left hip's pull toward the scan pose; weights relative to
     ``scale``."""
-    left_hidden = len(q) > 11 and left_inliers < config.min_segment_inliers
+    n = len(q)
+    left_hidden = n > 11 and left_inliers < config.min_segment_inliers
     anchor_w = config.pelvis_anchor_weight
-    if len(q) > 11 and config.left_thigh_observes_inliers > 0:
+    if n > 11 and config.left_thigh_observes_inliers > 0:
         # the left thigh seen in front of or behind the leg observes the yaw (gait)
         anchor_w *= max(0.0, 1.0 - left_inliers / config.left_thigh_observes_inliers)
-    n = len(q)
     lever = np.array([1.0, 1, 1] + [LEVER_M] * (n - 3))
     rows_A, rows_r, rows_w = [], [], []
     if q_anchor is not None and anchor_w > 0:
