@@ -13,8 +13,8 @@ about 0.8 m. :func:`outlier_thresholds` therefore lets the threshold grow with d
 rule exactly.
 
 :func:`statistical_inlier_mask` gives exactly the result of the definition, about 30 times
-faster than a k-d tree query (CPU time 10 ms instead of 330 ms for the 16 000 points of a
-simulated realistic frame), by deciding most points with bounds:
+faster than a k-d tree query (CPU time about 11 ms instead of 330 ms for the 16 000 points
+of a simulated frame), by deciding most points with bounds:
 
 1. points are binned in a grid over their normalised image coordinates ``(x/z, y/z)``
    (cells of about one pixel), with summed-area tables of the count, sum and sum of
@@ -36,6 +36,14 @@ simulated realistic frame), by deciding most points with bounds:
    threshold falls between the bounds). With c < k the mean is at least
    ``(sum + (k - c) R) / k``; above the threshold: an outlier; otherwise R doubles. The
    bounds found are kept for the neighbours (step 1).
+3. witness sets: a point decided in step 2 with c >= k keeps k of its nearest neighbours
+   (those of the histogram's bins up to the k-th). The mean distance of any point to k
+   other points bounds its mean from above, so before step 2 a point tries the set of the
+   nearest decided neighbour that has one (the set's owner standing in for the point when
+   it is a member); a bound <= threshold certifies an inlier, which passes the set on.
+   Inliers near the threshold (silhouette edges at grazing angles) come in bands where
+   the sets of adjacent points are nearly the same: this decides about half of the points
+   step 2 would otherwise gather for (150 distances instead of some 500).
 
 ``tests/test_preprocess_outliers.py`` checks the equality against the k-d tree definition.
 Reference: Rusu et al. (2008) Robotics and Autonomous Systems 56:927-941 (the PCL filter).
@@ -119,7 +127,6 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
         psx[oi] = p[order[oi], 0]
         psy[oi] = p[order[oi], 1]
         psz[oi] = p[order[oi], 2]
-    d2b = np.empty(n, np.float64)
     # summed-area tables over the cells, the five channels of a cell side by side (one
     # cache line per corner): count, sum of x, y, z, sum of |p|^2
     w1 = ncx + 1
@@ -154,6 +161,14 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     lo_b = np.zeros(n)
     up_b = np.full(n, np.inf)
     buf = np.empty(n, np.float64)
+    bidx = np.empty(n, np.int64)
+    # witness sets: k other points found near an exactly evaluated point (its owner); the
+    # mean distance to them bounds the mean of any point from above (the owner standing in
+    # for the point itself when it is one of them)
+    pool = np.empty((n, k), np.int32)
+    wpos = np.empty(n, np.int64)
+    wown = np.full(n, -1, np.int64)
+    nslot = 0
     hc = np.zeros(_NBINS, np.int64)
     sqb = np.sqrt(np.arange(_NBINS + 1) / _NBINS)
     for oi in range(n):
@@ -169,6 +184,8 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
         up = np.inf
         decided = False
         nr = rects.shape[0]
+        wbest = -1
+        wd = np.inf
         # 1. the first rectangle (a square: most points), then the bounds of the decided
         # neighbours (the mean is 1-Lipschitz: |m_p - m_q| <= |p - q|), then the others
         for pas in range(2):
@@ -195,6 +212,9 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                             up = up_b[oj] + d
                         if lo_b[oj] - d > lo:
                             lo = lo_b[oj] - d
+                        if wown[oj] >= 0 and d < wd:
+                            wd = d
+                            wbest = wown[oj]
                 if up <= tu:
                     keep[i] = True
                     stage[i] = 6
@@ -237,6 +257,25 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                     break
             if decided:
                 break
+        if not decided and wbest >= 0:
+            # the nearest decided neighbour's witness set
+            s = 0.0
+            ow = wpos[wbest]
+            for j in range(k):
+                x = np.int64(pool[wbest, j])
+                if x == oi:
+                    x = ow
+                ex = psx[x] - px
+                ey = psy[x] - py
+                ez = psz[x] - pz
+                s += np.sqrt(ex * ex + ey * ey + ez * ez)
+            if s / k < up:
+                up = s / k
+            if up <= tu:
+                keep[i] = True
+                stage[i] = 8
+                decided = True
+                wown[oi] = wbest
         if decided:
             lo_b[oi] = lo
             up_b[oi] = up
@@ -265,21 +304,18 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
             for cy in range(cy0, cy1 + 1):
                 lo_ = start[cy * ncx + cx0]
                 hi = start[cy * ncx + cx1 + 1]
+                rr = np.inf if full else r2
                 for oj in range(lo_, hi):
                     ex = psx[oj] - px
                     ey = psy[oj] - py
                     ez = psz[oj] - pz
-                    d2b[oj - lo_] = ex * ex + ey * ey + ez * ez
-                for jj in range(hi - lo_):
-                    d2 = d2b[jj]
-                    if (full or d2 <= r2) and lo_ + jj != oi:
+                    d2 = ex * ex + ey * ey + ez * ez
+                    if d2 <= rr and oj != oi:
                         buf[c] = d2
+                        bidx[c] = oj
                         c += 1
-                        if not full:
-                            bb = int(d2 * inv)
-                            if bb >= _NBINS:
-                                bb = _NBINS - 1
-                            hc[bb] += 1
+                        bb = min(int(d2 * inv), _NBINS - 1)
+                        hc[bb] += 1
             if full:
                 kk = min(k, c)
                 if kk == 0:
@@ -310,6 +346,20 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                     lo = lb
                 if ub < up:
                     up = ub
+                # this point's witness set: its neighbours in the bins below bin b, then
+                # the first of bin b
+                need = k - cum
+                taken = 0
+                for jj in range(c):
+                    bb = min(int(buf[jj] * inv), _NBINS - 1)
+                    if bb < b or (bb == b and need > 0):
+                        pool[nslot, taken] = bidx[jj]
+                        taken += 1
+                        if bb == b:
+                            need -= 1
+                wpos[nslot] = oi
+                wown[oi] = nslot
+                nslot += 1
                 stage[i] = 2
                 if up <= tu:
                     keep[i] = True
