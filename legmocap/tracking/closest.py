@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -142,6 +143,19 @@ class ModelIndex:
     def offsets(self) -> np.ndarray:
         """(S,) global index of each segment's first model point (segments in order)."""
         return np.cumsum([0] + [len(s.points) for s in self.segments[:-1]])
+
+    @cached_property
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The model-to-data samples of all segments in order (segment frames): points
+        (M, 3), normals (M, 3), segment (M,) and weight (M,) (the hip taper, else 1)."""
+        sel = self.sample_idx
+        pts = np.concatenate([s.points[i] for s, i in zip(self.segments, sel, strict=True)])
+        nrm = np.concatenate([s.normals[i] for s, i in zip(self.segments, sel, strict=True)])
+        seg = np.concatenate([np.full(len(i), k, np.int64) for k, i in enumerate(sel)])
+        glob = np.concatenate([first + i for first, i in zip(self.offsets, sel, strict=True)])
+        w = self.point_weights[glob] if self.point_weights is not None else np.ones(len(glob))
+        return (np.ascontiguousarray(pts, float), np.ascontiguousarray(nrm, float), seg,
+                np.ascontiguousarray(w, float))  # fmt: skip
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}

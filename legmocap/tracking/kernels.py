@@ -15,6 +15,7 @@ __all__ = [
     "accumulate_rows",
     "nearest_from_cell",
     "nearest_set_pixels",
+    "visible_samples",
 ]
 
 
@@ -265,3 +266,70 @@ def nearest_set_pixels(mask, rows, cols, bounds):  # pragma: no cover (compiled)
             out_r[i] = sr / cnt
             out_c[i] = sc / cnt
     return out_r, out_c
+
+
+@numba.njit(cache=True)
+def visible_samples(poses, sp, sn, sseg, sw, fx, fy, cx, cy, dist, depth, fg):  # pragma: no cover
+    """The model-to-data terms' model samples seen by the camera (what ``model_to_data``
+    did in numpy: same arithmetic, same order).
+
+    sp, sn (M, 3): samples and normals in segment frames; sseg (M,) their segment; sw (M,)
+    their weight. A sample is checked when its normal faces the camera (n . x < -0.2 |x|);
+    kept when also z > 0.1 m and its rounded pixel lies in the image. Returns n_checked and,
+    per kept sample (m,): camera point (m, 3), segment, weight, pixel u, v, the depth and
+    foreground at the rounded pixel.
+    """
+    m_all = sp.shape[0]
+    H, W = depth.shape
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    x = np.empty((m_all, 3))
+    seg = np.empty(m_all, np.int64)
+    w = np.empty(m_all)
+    u = np.empty(m_all)
+    v = np.empty(m_all)
+    d = np.empty(m_all)
+    f = np.empty(m_all, np.bool_)
+    wx = np.empty(3)
+    n_checked = 0
+    m = 0
+    for j in range(m_all):
+        k = sseg[j]
+        dot = 0.0
+        nx2 = 0.0
+        for a in range(3):
+            va = 0.0
+            na = 0.0
+            for b in range(3):
+                va += poses[k, a, b] * sp[j, b]
+                na += poses[k, a, b] * sn[j, b]
+            va += poses[k, a, 3]
+            wx[a] = va
+            dot += na * va
+            nx2 += va * va
+        if not dot < -0.2 * np.sqrt(nx2):
+            continue
+        n_checked += 1
+        if not wx[2] > 0.1:
+            continue
+        xn = wx[0] / wx[2]
+        yn = wx[1] / wx[2]
+        r2 = xn * xn + yn * yn
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+        xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
+        yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
+        uu = fx * xd + cx
+        vv = fy * yd + cy
+        ui = int(np.round(uu))
+        vi = int(np.round(vv))
+        if ui < 0 or ui >= W or vi < 0 or vi >= H:
+            continue
+        for a in range(3):
+            x[m, a] = wx[a]
+        seg[m] = k
+        w[m] = sw[j]
+        u[m] = uu
+        v[m] = vv
+        d[m] = depth[vi, ui]
+        f[m] = fg[vi, ui]
+        m += 1
+    return n_checked, x[:m], seg[:m], w[:m], u[:m], v[:m], d[:m], f[:m]

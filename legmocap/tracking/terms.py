@@ -32,6 +32,7 @@ from legmocap.tracking.kernels import (
     accumulate_rows,
     correspond_all,
     nearest_set_pixels,
+    visible_samples,
 )
 
 __all__ = [
@@ -242,34 +243,17 @@ def model_to_data(
     nq = len(state.q)
     if frame.depth_m is None or frame.foreground is None:
         return np.zeros((nq, nq)), np.zeros(nq), 0, 0.0, _NO_COVER
-    xs, segs, tapers = [], [], []
-    for k, (si, first) in enumerate(zip(index.segments, index.offsets, strict=True)):
-        sel = index.sample_idx[k]
-        R, t = state.poses[k, :3, :3], state.poses[k, :3, 3]
-        x = si.points[sel] @ R.T + t
-        n = si.normals[sel] @ R.T
-        front = np.einsum("ij,ij->i", n, x) < -0.2 * np.linalg.norm(x, axis=1)
-        xs.append(x[front])
-        segs.append(np.full(int(front.sum()), k))
-        if index.point_weights is not None:
-            tapers.append(index.point_weights[first + sel[front]])
-    x = np.concatenate(xs)
-    s = np.concatenate(segs)
-    pw = np.concatenate(tapers) if tapers else np.ones(len(x))
-    n_checked = len(x)
-    keep = x[:, 2] > 0.1
-    x, s, pw = x[keep], s[keep], pw[keep]
+    sp, sn, sseg, sw = index.samples
+    dist = np.asarray(intrinsics.distortion, float)
+    n_checked, x, s, pw, u, v, d, fg = visible_samples(
+        np.ascontiguousarray(state.poses), sp, sn, sseg, sw, float(intrinsics.fx),
+        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), dist, frame.depth_m,
+        frame.foreground,
+    )  # fmt: skip
     if len(x) == 0:
         return np.zeros((nq, nq)), np.zeros(nq), n_checked, 0.0, _NO_COVER
-    u, v = intrinsics.project(x)
     ui = np.round(u).astype(int)
     vi = np.round(v).astype(int)
-    H, W = frame.depth_m.shape
-    inside = (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
-    x, s, u, v, ui, vi = x[inside], s[inside], u[inside], v[inside], ui[inside], vi[inside]
-    pw = pw[inside]
-    d = frame.depth_m[vi, ui].astype(float)
-    fg = frame.foreground[vi, ui]
     z = x[:, 2]
     tau = config.free_space_margin_m
     # coverage: visible model points confirmed by the observed depth at their pixel

@@ -91,6 +91,18 @@ class FrameFit:
         return self.status in ("tracked", "reinitialised")
 
 
+def _column_nanmedian(rows) -> np.ndarray:
+    """np.nanmedian(rows, axis=0) of a few short rows, without its masked-array path for
+    small inputs (0.6 ms a call, two calls a frame); NaN where a column has no number."""
+    a = np.asarray(rows, float)
+    out = np.full(a.shape[1], np.nan)
+    for j in range(a.shape[1]):
+        col = a[:, j][np.isfinite(a[:, j])]
+        if len(col):
+            out[j] = np.median(col)
+    return out
+
+
 class Tracker:
     """Articulated ICP tracker of one trial (see module docstring).
 
@@ -211,7 +223,7 @@ class Tracker:
         frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M."""
         if len(self._recent) < QUALITY_MIN:
             return True
-        ref = np.nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent], axis=0)
+        ref = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent])
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
         checked = np.isfinite(rms) & np.isfinite(limit)
