@@ -63,6 +63,18 @@ def rot_z(angle_rad: np.ndarray) -> np.ndarray:
 
 def rot_zxy(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Rz(a) @ Rx(b) @ Ry(c) (ISB / Grood & Suntay Cardan order), radians."""
+    if np.ndim(a) == 0 and np.ndim(b) == 0 and np.ndim(c) == 0:
+        # the product written out (the solvers' case: one joint, many times a frame)
+        ca, sa = math.cos(a), math.sin(a)
+        cb, sb = math.cos(b), math.sin(b)
+        cc, sc = math.cos(c), math.sin(c)
+        return np.array(
+            [
+                [ca * cc - sa * sb * sc, -sa * cb, ca * sc + sa * sb * cc],
+                [sa * cc + ca * sb * sc, ca * cb, sa * sc - ca * sb * cc],
+                [-cb * sc, sb, cb * cc],
+            ]
+        )
     return rot_z(a) @ rot_x(b) @ rot_y(c)
 
 

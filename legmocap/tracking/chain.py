@@ -12,11 +12,12 @@ articulated-ICP Jacobian; e.g. Pellegrini et al. 2008, Tagliasacchi et al. 2015)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_z, rotvec_to_matrix
+from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 from legmocap.models.articulated import (
     ArticulatedModel,
     forward_kinematics,
@@ -83,8 +84,9 @@ def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
 def _cardan_axes(R: np.ndarray, a: float, b: float) -> np.ndarray:
     """(3, 3) world axes of a joint ``R Rz(a) Rx(b) Ry(c)`` (rows: Z, then the rotated X, then
     the twice-rotated Y), R the proximal frame's orientation at the joint's zero."""
-    rz = rot_z(a)
-    return np.stack([R[:, 2], R @ rz[:, 0], R @ rz @ rot_x(b)[:, 1]])
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    # Rz(a)'s X column, and Rz(a) Rx(b)'s Y column
+    return np.stack([R[:, 2], R @ np.array([ca, sa, 0.0]), R @ np.array([-sa * cb, ca * cb, sb])])
 
 
 def point_jacobian(state: ChainState, x: np.ndarray, segment: np.ndarray) -> np.ndarray:
