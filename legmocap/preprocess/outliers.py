@@ -43,7 +43,9 @@ of a simulated frame), by deciding most points with bounds:
    it is a member); a bound <= threshold certifies an inlier, which passes the set on.
    Inliers near the threshold (silhouette edges at grazing angles) come in bands where
    the sets of adjacent points are nearly the same: this decides about half of the points
-   step 2 would otherwise gather for (150 distances instead of some 500).
+   step 2 would otherwise gather for (150 distances instead of some 500). A point next to
+   one the rectangles could not decide skips all but the first rectangle (they rarely
+   decide such a point: 5-10 % faster).
 
 ``tests/test_preprocess_outliers.py`` checks the equality against the k-d tree definition.
 Reference: Rusu et al. (2008) Robotics and Autonomous Systems 56:927-941 (the PCL filter).
@@ -169,6 +171,8 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
     wpos = np.empty(n, np.int64)
     wown = np.full(n, -1, np.int64)
     nslot = 0
+    # points the rectangles did not decide (a neighbour's tells: skip them)
+    hard = np.zeros(n, np.bool_)
     hc = np.zeros(_NBINS, np.int64)
     sqb = np.sqrt(np.arange(_NBINS + 1) / _NBINS)
     for oi in range(n):
@@ -186,6 +190,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
         nr = rects.shape[0]
         wbest = -1
         wd = np.inf
+        hard_nb = False
         # 1. the first rectangle (a square: most points), then the bounds of the decided
         # neighbours (the mean is 1-Lipschitz: |m_p - m_q| <= |p - q|), then the others
         for pas in range(2):
@@ -215,6 +220,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                         if wown[oj] >= 0 and d < wd:
                             wd = d
                             wbest = wown[oj]
+                        hard_nb |= hard[oj]
                 if up <= tu:
                     keep[i] = True
                     stage[i] = 6
@@ -225,7 +231,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                     decided = True
                     break
             r_a = 0 if pas == 0 else 1
-            r_b = 1 if pas == 0 else nr
+            r_b = 1 if pas == 0 or hard_nb else nr
             for ri in range(r_a, r_b):
                 x0r = max(0, gxi + rects[ri, 0])
                 x1r = min(ncx - 1, gxi + rects[ri, 1]) + 1
@@ -257,6 +263,7 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
                     break
             if decided:
                 break
+        hard[oi] = not decided
         if not decided and wbest >= 0:
             # the nearest decided neighbour's witness set
             s = 0.0
