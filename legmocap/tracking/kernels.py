@@ -16,7 +16,12 @@ __all__ = [
     "nearest_from_cell",
     "nearest_set_pixels",
     "visible_samples",
+    "data_rows",
+    "ROBUST_KERNELS",
 ]
+
+#: robust kernels of the compiled data term, by code (``terms.robust_weights``'s names)
+ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey")
 
 
 class PackedIndex:
@@ -333,3 +338,147 @@ def visible_samples(poses, sp, sn, sseg, sw, fx, fy, cx, cy, dist, depth, fg):  
         f[m] = fg[vi, ui]
         m += 1
     return n_checked, x[:m], seg[:m], w[:m], u[:m], v[:m], d[:m], f[:m]
+
+
+@numba.njit(cache=True, inline="always")
+def _robust_weight(r, kernel, scale):  # pragma: no cover - jitted
+    # terms.robust_weights of one residual magnitude; kernel: index in ROBUST_KERNELS
+    a = abs(r) / scale
+    if kernel == 1:
+        return 1.0 if a <= 1.0 else 1.0 / max(a, 1e-12)
+    if kernel == 2:
+        return 1.0 / (1.0 + a * a)
+    if kernel == 3:
+        return (1 - (a / 3.0) ** 2) ** 2 if a < 3.0 else 0.0
+    return 1.0
+
+
+@numba.njit(cache=True)
+def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, kernel, scale,
+              alpha, axes, centres, moves, n_seg):  # pragma: no cover  # fmt: skip
+    """The data-to-model term's normal equations from the closest points (``terms.
+    data_to_model``; ``tests/test_tracking_kernels.py`` checks it against numpy).
+
+    points (m, 3); seg, idx, dist, xm, nw: each point's match (segment or -1, global model
+    index, distance, world model point and normal); pw (model points,) the weight of data
+    matched to each model point. Matches farther than ``max_tan`` along the surface drop
+    (0: none do); each segment weighs (matched / active segments) / max(its count, 20) when
+    ``by_count``, segments from 4 on also ``left_w``; robust IRLS weight of the match
+    distance; rows ``alpha`` x point-to-plane and (1 - alpha) x point-to-point. Returns
+    (H upper triangle (n, n), g (n,), the weight sum, seg, dist) with dropped matches -1/inf.
+    """
+    m = points.shape[0]
+    n = axes.shape[0]
+    seg = seg.copy()
+    dist = dist.copy()
+    counts = np.zeros(n_seg)
+    e = np.zeros((m, 3))
+    for p in range(m):
+        s = seg[p]
+        if s < 0:
+            continue
+        ex = xm[p, 0] - points[p, 0]
+        ey = xm[p, 1] - points[p, 1]
+        ez = xm[p, 2] - points[p, 2]
+        if max_tan > 0:
+            dn = ex * nw[p, 0] + ey * nw[p, 1] + ez * nw[p, 2]
+            if ex * ex + ey * ey + ez * ez - dn * dn > max_tan * max_tan:
+                seg[p] = -1
+                dist[p] = np.inf
+                continue
+        e[p, 0] = ex
+        e[p, 1] = ey
+        e[p, 2] = ez
+        counts[s] += 1.0
+    total = 0.0
+    active = 0
+    for s in range(n_seg):
+        total += counts[s]
+        if counts[s] > 0:
+            active += 1
+    seg_w = np.ones(n_seg)
+    if by_count and total > 0:
+        for s in range(n_seg):
+            seg_w[s] = total / max(active, 1) / max(counts[s], 20.0)
+    for s in range(4, n_seg):
+        seg_w[s] *= left_w
+    # A row is D . (d x / d increment): D for the translation, a_j . ((x - c_j) x D) =
+    # l_j . u with u = [D, x x D] and l_j = [-(a_j x c_j), a_j] for rotation j. So each
+    # segment's rows need only the moments M = sum w u u^T (6 x 6) and b = sum w r u; then
+    # H = sum_s L_s^T M_s L_s, g = sum_s L_s^T b_s (L_s: the l_j of the coordinates that
+    # move segment s).
+    M = np.zeros((n_seg, 6, 6))
+    bm = np.zeros((n_seg, 6))
+    u = np.zeros(6)
+    wsum = 0.0
+    for p in range(m):
+        s = seg[p]
+        if s < 0:
+            continue
+        ex, ey, ez = e[p, 0], e[p, 1], e[p, 2]
+        base = seg_w[s] * _robust_weight(np.sqrt(ex * ex + ey * ey + ez * ez), kernel, scale)
+        base *= pw[idx[p]]
+        wsum += base
+        x0, x1, x2 = xm[p, 0], xm[p, 1], xm[p, 2]
+        # alpha x point-to-plane (D = the normal), (1 - alpha) x point-to-point (D = x, y, z)
+        for k in range(1 if alpha >= 1.0 else 4):
+            if k == 0:
+                dx, dy, dz = nw[p, 0], nw[p, 1], nw[p, 2]
+                rp = dx * ex + dy * ey + dz * ez
+                wp = alpha * base
+            else:
+                dx = 1.0 if k == 1 else 0.0
+                dy = 1.0 if k == 2 else 0.0
+                dz = 1.0 if k == 3 else 0.0
+                rp = e[p, k - 1]
+                wp = (1.0 - alpha) * base
+            if wp == 0.0:
+                continue
+            u[0], u[1], u[2] = dx, dy, dz
+            u[3] = x1 * dz - x2 * dy
+            u[4] = x2 * dx - x0 * dz
+            u[5] = x0 * dy - x1 * dx
+            for i in range(6):
+                ui = u[i] * wp
+                bm[s, i] += ui * rp
+                for j in range(i, 6):
+                    M[s, i, j] += ui * u[j]
+    L = np.zeros((n, 6))
+    for j in range(3):
+        L[j, j] = 1.0
+    for j in range(3, n):
+        ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
+        cx, cy, cz = centres[j, 0], centres[j, 1], centres[j, 2]
+        L[j, 0] = -(ay * cz - az * cy)
+        L[j, 1] = -(az * cx - ax * cz)
+        L[j, 2] = -(ax * cy - ay * cx)
+        L[j, 3], L[j, 4], L[j, 5] = ax, ay, az
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    Ms = np.zeros((6, 6))
+    LM = np.zeros((n, 6))
+    for s in range(n_seg):
+        for i in range(6):
+            for j in range(6):
+                Ms[i, j] = M[s, i, j] if j >= i else M[s, j, i]
+        for a in range(n):
+            on = a < 3 or moves[s, a]
+            for j in range(6):
+                v = 0.0
+                if on:
+                    for i in range(6):
+                        v += L[a, i] * Ms[i, j]
+                LM[a, j] = v
+        for a in range(n):
+            if not (a < 3 or moves[s, a]):
+                continue
+            for i in range(6):
+                g[a] += L[a, i] * bm[s, i]
+            for c in range(a, n):
+                if not (c < 3 or moves[s, c]):
+                    continue
+                v = 0.0
+                for j in range(6):
+                    v += LM[a, j] * L[c, j]
+                H[a, c] += v
+    return H, g, wsum, seg, dist

@@ -29,8 +29,10 @@ from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.tracking.chain import MOVES, ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import (
+    ROBUST_KERNELS,
     accumulate_rows,
     correspond_all,
+    data_rows,
     nearest_set_pixels,
     visible_samples,
 )
@@ -183,47 +185,21 @@ def correspondences(
 def data_to_model(
     state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
 ) -> DataTerm:
-    """Normal equations of the data-to-model term (see module docstring)."""
-    seg, idx, dist, xm_all, nw_all = correspondences(state, index, points, config)
-    ok = seg >= 0
-    if config.max_tangential_m > 0 and ok.any():
-        # a match far along the surface lies past the model's edge (a cut, a hole, another
-        # body part): it says nothing about the pose and would drag the segment sideways
-        e_all = xm_all - points
-        dn = np.einsum("ij,ij->i", e_all, nw_all)
-        tang2 = np.einsum("ij,ij->i", e_all, e_all) - dn * dn
-        edge = ok & (tang2 > config.max_tangential_m**2)
-        ok &= ~edge
-        seg = np.where(edge, -1, seg)
-        dist = np.where(edge, np.inf, dist)
-    p = points[ok]
-    s = seg[ok]
-    taper = index.point_weights[idx[ok]] if index.point_weights is not None else 1.0
-    xm = xm_all[ok]
-    nw = nw_all[ok]
-    e = xm - p
-    n_seg, n = len(state.poses), len(state.q)
-    counts = np.bincount(s, minlength=n_seg).astype(float)
-    if config.weight_by_point_count and len(s):
-        active = max(int(np.count_nonzero(counts)), 1)
-        seg_w = len(s) / active / np.maximum(counts, 20.0)
-    else:
-        seg_w = np.ones(n_seg)
-    if n_seg > 4:
-        seg_w[4:] *= config.left_thigh_weight
-    rw = robust_weights(np.linalg.norm(e, axis=1), config.robust_kernel, config.robust_scale_m)
-    base = seg_w[s] * rw * taper
-    alpha = config.point_to_plane_weight
-    H = np.zeros((n, n))
-    g = np.zeros(n)
-    if len(s):
-        _accumulate(state, xm, s, nw, np.einsum("mj,mj->m", nw, e), alpha * base, H, g)
-        if alpha < 1.0:
-            for a in range(3):
-                D = np.zeros_like(e)
-                D[:, a] = 1.0
-                _accumulate(state, xm, s, D, e[:, a], (1 - alpha) * base, H, g)
-    return DataTerm(normal_equations(H), g, float(base.sum()), dist, seg)
+    """Normal equations of the data-to-model term (see module docstring; compiled:
+    ``kernels.data_rows``)."""
+    seg, idx, dist, xm, nw = correspondences(state, index, points, config)
+    pw = index.point_weights
+    if pw is None:
+        pw = np.ones(int(idx.max()) + 1 if len(idx) else 1)
+    H, g, wsum, seg, dist = data_rows(
+        np.ascontiguousarray(points, dtype=float), seg.astype(np.int64), idx.astype(np.int64),
+        np.asarray(dist, float), np.ascontiguousarray(xm), np.ascontiguousarray(nw),
+        np.asarray(pw, float), float(config.max_tangential_m), bool(config.weight_by_point_count),
+        float(config.left_thigh_weight), ROBUST_KERNELS.index(config.robust_kernel),
+        float(config.robust_scale_m), float(config.point_to_plane_weight), state.axes,
+        state.centres, MOVES, len(state.poses),
+    )  # fmt: skip
+    return DataTerm(normal_equations(H), g, float(wsum), dist, seg)
 
 
 def model_to_data(
