@@ -94,18 +94,17 @@ def fit_stats(
 ) -> FitStats:
     """Statistics of the data-to-model matches of the leg (inliers: matched within inlier_m;
     the left thigh's matches, segment 4, are not the leg's fit)."""
-    close = np.isfinite(distances) & (distances <= inlier_m)
-    inl = close & (segment >= 0) & (segment < 4)
-    n_in = int(inl.sum())
-    rmse = float(np.sqrt(np.mean(distances[inl] ** 2))) if n_in else float("inf")
-    seg_rmse = np.full(4, np.nan)
-    seg_n = np.zeros(4, int)
-    for k in range(4):
-        m = inl & (segment == k)
-        seg_n[k] = int(m.sum())
-        if seg_n[k]:
-            seg_rmse[k] = float(np.sqrt(np.mean(distances[m] ** 2)))
-    left = int(np.count_nonzero(close & (segment == 4)))
+    close = distances <= inlier_m  # (inf: no match)
+    s = np.asarray(segment)[close]
+    d2 = np.asarray(distances)[close] ** 2
+    leg = (s >= 0) & (s < 4)
+    n_in = int(np.count_nonzero(leg))
+    rmse = float(np.sqrt(np.mean(d2[leg]))) if n_in else float("inf")
+    seg_n = np.bincount(s[leg], minlength=4)[:4].astype(int)
+    sums = np.bincount(s[leg], weights=d2[leg], minlength=4)[:4]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        seg_rmse = np.where(seg_n > 0, np.sqrt(sums / np.maximum(seg_n, 1)), np.nan)
+    left = int(np.count_nonzero(s == 4))
     return FitStats(rmse, n_in / max(n_points, 1), seg_rmse, seg_n, left_inliers=left)
 
 
