@@ -13,6 +13,7 @@ articulated-ICP Jacobian; e.g. Pellegrini et al. 2008, Tagliasacchi et al. 2015)
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,8 +25,16 @@ from legmocap.models.articulated import (
     left_thigh_pose,
     left_thigh_rest,
 )
+from legmocap.tracking.kernels import chain_poses_axes
 
-__all__ = ["ChainState", "chain_state", "point_jacobian", "apply_increment", "continuous_rotvec"]
+__all__ = [
+    "ChainState",
+    "chain_state",
+    "chain_state_reference",
+    "point_jacobian",
+    "apply_increment",
+    "continuous_rotvec",
+]
 
 #: first segment moved by each coordinate of the leg (pelvis 0, thigh 1, shank 2, foot 3)
 FIRST_SEGMENT = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 2, 3])
@@ -56,7 +65,37 @@ class ChainState:
 
 
 def chain_state(model: ArticulatedModel, q: np.ndarray) -> ChainState:
-    """Forward kinematics plus the world joint axes at q (see :class:`ChainState`)."""
+    """Forward kinematics plus the world joint axes at q (see :class:`ChainState`; compiled,
+    ``kernels.chain_poses_axes``; :func:`chain_state_reference` states it in numpy)."""
+    q = np.ascontiguousarray(q, dtype=float)
+    poses, axes, centres = chain_poses_axes(q, *_chain_constants(model, len(q) > 11))
+    return ChainState(q=q, poses=poses, axes=axes, centres=centres)
+
+
+_CONSTANTS: dict[tuple[int, bool], tuple[weakref.ref, tuple]] = {}
+
+
+def _chain_constants(model: ArticulatedModel, left: bool) -> tuple:
+    """The model's joint geometry as the compiled chain takes it (kept per model)."""
+    hit = _CONSTANTS.get((id(model), left))
+    if hit is not None and hit[0]() is model:
+        return hit[1]
+    f = lambda v: np.ascontiguousarray(v, dtype=float)  # noqa: E731
+    consts = (
+        f(model.hip_in_pelvis_m), f(model.hip_in_thigh_m), f(model.knee_in_thigh_m),
+        f(model.knee_in_shank_m), f(model.knee_axis_thigh), float(model.knee_ref_rad),
+        f(model.R0_thigh_shank), f(model.ankle_in_shank_m), f(model.ankle_in_foot_m),
+        f(model.ankle_axis_shank), float(model.ankle_ref_rad), f(model.R0_shank_foot),
+        f(left_thigh_rest(model)) if left else np.eye(4),
+    )  # fmt: skip
+    for key in [k for k, (ref, _) in _CONSTANTS.items() if ref() is None]:
+        del _CONSTANTS[key]
+    _CONSTANTS[(id(model), left)] = (weakref.ref(model), consts)
+    return consts
+
+
+def chain_state_reference(model: ArticulatedModel, q: np.ndarray) -> ChainState:
+    """:func:`chain_state` in numpy (the statement the compiled chain is tested against)."""
     q = np.asarray(q, float)
     n = len(q)
     poses = forward_kinematics(model, q)

@@ -17,6 +17,7 @@ __all__ = [
     "nearest_set_pixels",
     "visible_samples",
     "data_rows",
+    "chain_poses_axes",
     "ROBUST_KERNELS",
 ]
 
@@ -482,3 +483,116 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
                     v += LM[a, j] * L[c, j]
                 H[a, c] += v
     return H, g, wsum, seg, dist
+
+
+@numba.njit(cache=True, inline="always")
+def _rotvec(x, y, z):  # pragma: no cover - jitted
+    # geometry.rotations._rotvec_to_matrix_one
+    out = np.eye(3)
+    angle = np.sqrt(x * x + y * y + z * z)
+    if angle <= 1e-12:
+        return out
+    x, y, z = x / angle, y / angle, z / angle
+    s, c1 = np.sin(angle), 1.0 - np.cos(angle)
+    out[0, 0] = 1.0 - c1 * (y * y + z * z)
+    out[0, 1] = -s * z + c1 * x * y
+    out[0, 2] = s * y + c1 * x * z
+    out[1, 0] = s * z + c1 * x * y
+    out[1, 1] = 1.0 - c1 * (x * x + z * z)
+    out[1, 2] = -s * x + c1 * y * z
+    out[2, 0] = -s * y + c1 * x * z
+    out[2, 1] = s * x + c1 * y * z
+    out[2, 2] = 1.0 - c1 * (x * x + y * y)
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _zxy(a, b, c):  # pragma: no cover - jitted
+    # geometry.rotations.rot_zxy of scalars
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    out = np.empty((3, 3))
+    out[0, 0] = ca * cc - sa * sb * sc
+    out[0, 1] = -sa * cb
+    out[0, 2] = ca * sc + sa * sb * cc
+    out[1, 0] = sa * cc + ca * sb * sc
+    out[1, 1] = ca * cb
+    out[1, 2] = sa * sc - ca * sb * cc
+    out[2, 0] = -cb * sc
+    out[2, 1] = sb
+    out[2, 2] = cb * cc
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _child(T, r, joint_parent, joint_child):  # pragma: no cover - jitted
+    # T @ [r, joint_parent - r @ joint_child]: the child frame sharing the joint centre
+    out = np.eye(4)
+    for a in range(3):
+        t = joint_parent[a]
+        for b in range(3):
+            t -= r[a, b] * joint_child[b]
+        out[a, 3] = t
+        for b in range(3):
+            out[a, b] = r[a, b]
+    return T @ out
+
+
+@numba.njit(cache=True)
+def chain_poses_axes(q, hip_p, hip_t, knee_t, knee_s, knee_axis, knee_ref, R0_ts, ankle_s,
+                     ankle_f, ankle_axis, ankle_ref, R0_sf,
+                     T_left0):  # pragma: no cover  # fmt: skip
+    """``chain.chain_state``'s poses (S, 4, 4), joint axes and centres (n, 3) of q (n = 11,
+    or 14 with the left thigh: then S = 5 and ``T_left0`` its rest pose in the pelvis).
+    The model's joint geometry as in ``ArticulatedModel`` (axes as stored; the hinge
+    rotations about their unit directions)."""
+    n = q.shape[0]
+    S = 5 if n > 11 else 4
+    poses = np.zeros((S, 4, 4))
+    T0 = np.eye(4)
+    T0[:3, :3] = _rotvec(q[3], q[4], q[5])
+    T0[:3, 3] = q[0:3]
+    poses[0] = T0
+    poses[1] = _child(T0, _zxy(q[6], q[7], q[8]), hip_p, hip_t)
+    ku = knee_axis / np.sqrt(np.sum(knee_axis**2))
+    ang = -(q[9] - knee_ref)
+    poses[2] = _child(poses[1], _rotvec(ku[0] * ang, ku[1] * ang, ku[2] * ang) @ R0_ts,
+                      knee_t, knee_s)  # fmt: skip
+    au = ankle_axis / np.sqrt(np.sum(ankle_axis**2))
+    ang = q[10] - ankle_ref
+    poses[3] = _child(poses[2], _rotvec(au[0] * ang, au[1] * ang, au[2] * ang) @ R0_sf,
+                      ankle_s, ankle_f)  # fmt: skip
+    axes = np.zeros((n, 3))
+    centres = np.zeros((n, 3))
+    Rp = np.ascontiguousarray(T0[:3, :3])
+    tp = T0[:3, 3].copy()
+    L0 = np.ascontiguousarray(T_left0[:3, :3])
+    for j in range(3):
+        axes[3 + j, j] = 1.0
+        centres[3 + j] = tp
+    for k in range(2 if n > 11 else 1):
+        # the hip's Cardan axes: Z, Rz(a)'s X, Rz(a) Rx(b)'s Y in the proximal frame R
+        i0 = 6 if k == 0 else 11
+        R = Rp if k == 0 else Rp @ L0
+        ca, sa, cb, sb = np.cos(q[i0]), np.sin(q[i0]), np.cos(q[i0 + 1]), np.sin(q[i0 + 1])
+        x1 = np.array([ca, sa, 0.0])
+        y2 = np.array([-sa * cb, ca * cb, sb])
+        axes[i0] = R[:, 2]
+        axes[i0 + 1] = R @ x1
+        axes[i0 + 2] = R @ y2
+    c = Rp @ hip_p + tp
+    for j in range(6, 9):
+        centres[j] = c
+    Rt, tt = np.ascontiguousarray(poses[1, :3, :3]), poses[1, :3, 3].copy()
+    axes[9] = -(Rt @ knee_axis)
+    centres[9] = Rt @ knee_t + tt
+    Rs, ts = np.ascontiguousarray(poses[2, :3, :3]), poses[2, :3, 3].copy()
+    axes[10] = Rs @ ankle_axis
+    centres[10] = Rs @ ankle_s + ts
+    if n > 11:
+        T = np.eye(4)
+        T[:3, :3] = L0 @ _zxy(q[11], q[12], q[13])
+        T[:3, 3] = T_left0[:3, 3]
+        poses[4] = T0 @ T
+        for j in range(11, 14):
+            centres[j] = poses[4, :3, 3]
+    return poses, axes, centres

@@ -1,6 +1,7 @@
-"""The compiled data-to-model term (``kernels.data_rows``) against a numpy statement of the
-same rows: edge matches dropped, per-segment and robust weights, point-to-plane and
-point-to-point rows through the chain's Jacobian."""
+"""Compiled solver kernels against numpy statements of the same quantities: the chain's
+poses and joint axes (``chain.chain_state`` / ``chain_state_reference``), and the
+data-to-model term (``kernels.data_rows``: edge matches dropped, per-segment and robust
+weights, point-to-plane and point-to-point rows through the chain's Jacobian)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 from _tracking_fixtures import make_model, pose
 
 from legmocap.tracking import terms
-from legmocap.tracking.chain import MOVES, chain_state, point_jacobian
+from legmocap.tracking.chain import MOVES, chain_state, chain_state_reference, point_jacobian
 from legmocap.tracking.kernels import ROBUST_KERNELS, data_rows
 
 
@@ -70,3 +71,18 @@ def test_compiled_data_term_matches_numpy(kernel: str, alpha: float, left_thigh:
     np.testing.assert_allclose(terms.normal_equations(H), want[0], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(g, want[1], rtol=1e-10, atol=1e-12)
     assert wsum == pytest.approx(want[2], rel=1e-12)
+
+
+@pytest.mark.parametrize("left_thigh", [False, True])
+def test_compiled_chain_matches_numpy(left_thigh: bool) -> None:
+    model, _ = make_model(left_thigh=left_thigh)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        hip, pelvis = tuple(rng.normal(0, 30, 3)), tuple(rng.normal(0, 20, 3))
+        q = pose(model, hip_deg=hip, knee_deg=rng.uniform(0, 110), ankle_deg=rng.normal(0, 15),
+                 pelvis_rot_deg=pelvis)  # fmt: skip
+        if left_thigh:
+            q = np.r_[q, rng.normal(0, 0.4, 3)]
+        got, want = chain_state(model, q), chain_state_reference(model, q)
+        for a in ("poses", "axes", "centres"):
+            np.testing.assert_allclose(getattr(got, a), getattr(want, a), atol=1e-14)
