@@ -154,8 +154,12 @@ def continuous_rotvec(rotvec: np.ndarray, previous: np.ndarray | None) -> np.nda
     if angle < 1e-9:
         return rotvec
     axis = rotvec / angle
-    cands = [rotvec + k * 2 * np.pi * axis for k in (-2, -1, 1, 2)] + [rotvec]
-    return min(cands, key=lambda r: float(np.sum((r - previous) ** 2)))
+    cands = rotvec + (_TURNS * 2 * np.pi)[:, None] * axis  # the last: rotvec itself
+    return cands[np.argmin(np.sum((cands - previous) ** 2, axis=1))]
+
+
+#: the candidates of continuous_rotvec, in turns (the first nearest wins)
+_TURNS = np.array([-2.0, -1.0, 1.0, 2.0, 0.0])
 
 
 def apply_increment(q: np.ndarray, delta: np.ndarray) -> np.ndarray:

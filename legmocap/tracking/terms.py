@@ -19,6 +19,7 @@ compiled kernels of ``kernels.py``); the priors return rows (A, r, w).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,8 +139,17 @@ def _accumulate(state: ChainState, x, seg, D, r, w, H, g) -> None:
 
 
 def normal_equations(H: np.ndarray) -> np.ndarray:
-    """The symmetric matrix from an upper-triangle accumulation."""
-    return np.triu(H) + np.triu(H, 1).T
+    """The symmetric matrix from an upper-triangle accumulation (the lower one ignored)."""
+    iu = _upper_indices(H.shape[0])
+    out = np.empty_like(H)
+    out[iu] = H[iu]
+    out.T[iu] = H[iu]
+    return out
+
+
+@functools.cache
+def _upper_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n)
 
 
 def correspondences(
