@@ -1,7 +1,8 @@
 """Compiled inner loops of the articulated solver (numba): closest points over all segments,
-the accumulation of the normal equations (same arithmetic as the numpy reference in
-``terms.py`` / ``chain.py``; tests compare them) and the silhouette term's nearest
-foreground pixels (tested against brute force)."""
+the chain's poses and joint axes, the data-to-model term and the accumulation of the
+visibility rows (tests compare each with a numpy statement of it: ``chain.py``'s reference
+and Jacobian, ``tests/test_tracking_kernels.py``), the model samples the camera sees, and
+the silhouette term's nearest foreground pixels (tested against brute force)."""
 
 from __future__ import annotations
 
@@ -277,7 +278,7 @@ def nearest_set_pixels(mask, rows, cols, bounds):  # pragma: no cover (compiled)
 @numba.njit(cache=True)
 def visible_samples(poses, sp, sn, sseg, sw, fx, fy, cx, cy, dist, depth, fg):  # pragma: no cover
     """The model-to-data terms' model samples seen by the camera (what ``model_to_data``
-    did in numpy: same arithmetic, same order).
+    computed in numpy, in the same order).
 
     sp, sn (M, 3): samples and normals in segment frames; sseg (M,) their segment; sw (M,)
     their weight. A sample is checked when its normal faces the camera (n . x < -0.2 |x|);
