@@ -1,5 +1,6 @@
-"""The left thigh in the chain (14 coordinates): its Jacobians and normal equations, and the
-pelvis yaw its view observes (which the leg's lateral view alone does not)."""
+"""The left thigh in the chain (14 coordinates): its Jacobians (its normal equations:
+``test_tracking_kernels.py``), and the pelvis yaw its view observes (which the leg's lateral
+view alone does not)."""
 
 from __future__ import annotations
 
@@ -18,8 +19,8 @@ from _tracking_fixtures import (
 from legmocap.config import TrackConfig
 from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.models.articulated import forward_kinematics, left_thigh_pose
-from legmocap.tracking import Tracker, terms
-from legmocap.tracking.chain import chain_state, point_jacobian
+from legmocap.tracking import Tracker
+from legmocap.tracking.chain import chain_state
 
 
 @pytest.fixture(scope="module")
@@ -51,21 +52,6 @@ def test_left_thigh_jacobian_matches_finite_differences(leg2):
         # the leg's hinges and hip do not move the left thigh, the left hip moves it alone
         moved = np.abs(J).max(axis=(0, 1)) > 0
         assert moved[6:11].any() == (1 <= k <= 3) and moved[11:13].all() == (k == 4)
-
-
-def test_compiled_normal_equations_match_the_jacobian(leg2):
-    model, _ = leg2
-    st = chain_state(model, _q14(model, 0.4))
-    rng = np.random.default_rng(1)
-    m = 60
-    seg = rng.integers(0, 5, m)
-    x = rng.normal(size=(m, 3)) * 0.1 + [0.0, 0.0, 1.5]
-    D, r, w = rng.normal(size=(m, 3)), rng.normal(size=m), rng.random(m)
-    H, g = np.zeros((14, 14)), np.zeros(14)
-    terms._accumulate(st, x, seg, D, r, w, H, g)
-    rows = np.einsum("mi,mij->mj", D, point_jacobian(st, x, seg))
-    np.testing.assert_allclose(terms.normal_equations(H), rows.T @ (rows * w[:, None]), atol=1e-9)
-    np.testing.assert_allclose(g, rows.T @ (w * r), atol=1e-9)
 
 
 def _yaw_errors_deg(model, dense, config) -> np.ndarray:

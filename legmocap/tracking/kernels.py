@@ -1,8 +1,9 @@
 """Compiled inner loops of the articulated solver (numba): closest points over all segments,
-the chain's poses and joint axes, the data-to-model term and the accumulation of the
-visibility rows (tests compare each with a numpy statement of it: ``chain.py``'s reference
-and Jacobian, ``tests/test_tracking_kernels.py``), the model samples the camera sees, and
-the silhouette term's nearest foreground pixels (tested against brute force)."""
+the chain's poses and joint axes, the model samples the camera sees, the data-to-model and
+visibility rows' normal equations (through per-segment moments, see :func:`data_rows`) and
+the silhouette term's nearest foreground pixels. ``tests/test_tracking_kernels.py`` checks
+each against a numpy statement of it (the chain against ``chain.chain_state_reference``,
+the rows against the chain's Jacobian); the nearest pixels are tested against brute force."""
 
 from __future__ import annotations
 
@@ -13,11 +14,11 @@ __all__ = [
     "PackedIndex",
     "pack_index",
     "correspond_all",
-    "accumulate_rows",
     "nearest_from_cell",
     "nearest_set_pixels",
     "visible_samples",
     "data_rows",
+    "visibility_rows",
     "chain_poses_axes",
     "ROBUST_KERNELS",
 ]
@@ -189,46 +190,6 @@ def correspond_all(points, poses, pts, nrm, nb, grids, lbs, origins, dims, cells
 
 
 @numba.njit(cache=True)
-def accumulate_rows(x, seg, D, r, w, axes, centres, moves, H, g):  # pragma: no cover
-    """H += sum w (D^T J)^T (D^T J), g += sum w (D^T J)^T r for world points x on segments seg.
-
-    D : (m, 3) direction of each scalar row (the row is D . (d x / d increment));
-    axes, centres : (n, 3) of the chain's coordinates; moves : (S, >= n) bool, coordinate j
-    moves segment s (``chain.MOVES``); H : (n, n) (upper triangle), g : (n,).
-    """
-    m = x.shape[0]
-    n = axes.shape[0]
-    row = np.zeros(n)
-    for p in range(m):
-        if w[p] == 0.0:
-            continue
-        dx, dy, dz = D[p, 0], D[p, 1], D[p, 2]
-        row[0] = dx
-        row[1] = dy
-        row[2] = dz
-        for j in range(3, n):
-            if not moves[seg[p], j]:
-                row[j] = 0.0
-                continue
-            ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
-            vx = x[p, 0] - centres[j, 0]
-            vy = x[p, 1] - centres[j, 1]
-            vz = x[p, 2] - centres[j, 2]
-            cx = ay * vz - az * vy
-            cy = az * vx - ax * vz
-            cz = ax * vy - ay * vx
-            row[j] = dx * cx + dy * cy + dz * cz
-        wp = w[p]
-        rp = r[p]
-        for i in range(n):
-            ri = row[i] * wp
-            g[i] += ri * rp
-            for j in range(i, n):
-                H[i, j] += ri * row[j]
-    return H, g
-
-
-@numba.njit(cache=True)
 def nearest_set_pixels(mask, rows, cols, bounds):  # pragma: no cover (compiled)
     """For each query pixel (rows[i], cols[i]), the nearest set pixel of ``mask`` (H, W)
     bool by Euclidean distance, searched within ``bounds`` (r0, r1, c0, c1) (half-open):
@@ -370,7 +331,6 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
     (H upper triangle (n, n), g (n,), the weight sum, seg, dist) with dropped matches -1/inf.
     """
     m = points.shape[0]
-    n = axes.shape[0]
     seg = seg.copy()
     dist = dist.copy()
     counts = np.zeros(n_seg)
@@ -434,17 +394,31 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
                 dz = 1.0 if k == 3 else 0.0
                 rp = e[p, k - 1]
                 wp = (1.0 - alpha) * base
-            if wp == 0.0:
-                continue
-            u[0], u[1], u[2] = dx, dy, dz
-            u[3] = x1 * dz - x2 * dy
-            u[4] = x2 * dx - x0 * dz
-            u[5] = x0 * dy - x1 * dx
-            for i in range(6):
-                ui = u[i] * wp
-                bm[s, i] += ui * rp
-                for j in range(i, 6):
-                    M[s, i, j] += ui * u[j]
+            if wp != 0.0:
+                _moment_add(M, bm, u, s, dx, dy, dz, x0, x1, x2, rp, wp)
+    H, g = _moments_to_normal_equations(M, bm, axes, centres, moves)
+    return H, g, wsum, seg, dist
+
+
+@numba.njit(cache=True, inline="always")
+def _moment_add(M, bm, u, s, dx, dy, dz, x0, x1, x2, r, w):  # pragma: no cover - jitted
+    # one row D . (d x / d increment) with residual r, weight w, of a point x on segment s
+    u[0], u[1], u[2] = dx, dy, dz
+    u[3] = x1 * dz - x2 * dy
+    u[4] = x2 * dx - x0 * dz
+    u[5] = x0 * dy - x1 * dx
+    for i in range(6):
+        ui = u[i] * w
+        bm[s, i] += ui * r
+        for j in range(i, 6):
+            M[s, i, j] += ui * u[j]
+
+
+@numba.njit(cache=True)
+def _moments_to_normal_equations(M, bm, axes, centres, moves):  # pragma: no cover - jitted
+    # H (upper triangle) = sum_s L_s^T M_s L_s, g = sum_s L_s^T b_s (see data_rows)
+    n = axes.shape[0]
+    n_seg = M.shape[0]
     L = np.zeros((n, 6))
     for j in range(3):
         L[j, j] = 1.0
@@ -483,7 +457,7 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
                 for j in range(6):
                     v += LM[a, j] * L[c, j]
                 H[a, c] += v
-    return H, g, wsum, seg, dist
+    return H, g
 
 
 @numba.njit(cache=True, inline="always")
@@ -597,3 +571,74 @@ def chain_poses_axes(q, hip_p, hip_t, knee_t, knee_s, knee_axis, knee_ref, R0_ts
         for j in range(11, 14):
             centres[j] = poses[4, :3, 3]
     return poses, axes, centres
+
+
+@numba.njit(cache=True)
+def visibility_rows(x, seg, pw, u, v, d, fg, mask, crop, fx, fy, tau, inlier_m, kernel, scale,
+                    axes, centres, moves, n_seg):  # pragma: no cover  # fmt: skip
+    """The model-to-data rows of the samples ``visible_samples`` kept (``terms.model_to_data``;
+    ``tests/test_tracking_kernels.py`` checks it against numpy).
+
+    A sample in front of the observed foreground by more than ``tau``: one row along the
+    optical axis (z - (d - tau)); over background observed behind it by more than ``tau``
+    and inside ``crop`` (r0, r1, c0, c1): two image-plane rows toward the nearest foreground
+    pixel of ``mask`` (metres at the sample's depth). Rows weigh robust(r) x pw. Returns (H
+    upper triangle (n, n), g (n,), the sum of squared residuals, and per leg segment (4,) the
+    samples explained by the observed depth and those tested: not hidden behind nearer
+    foreground).
+    """
+    m = x.shape[0]
+    near = max(tau, inlier_m)
+    explained = np.zeros(4, np.int64)
+    tested = np.zeros(4, np.int64)
+    M = np.zeros((n_seg, 6, 6))
+    bm = np.zeros((n_seg, 6))
+    ub = np.zeros(6)
+    sq = 0.0
+    r0, r1, c0, c1 = crop[0], crop[1], crop[2], crop[3]
+    qr = np.empty(m, np.int64)
+    qc = np.empty(m, np.int64)
+    qi = np.empty(m, np.int64)
+    nq = 0
+    for p in range(m):
+        z = x[p, 2]
+        s = seg[p]
+        if s < 4:
+            if d[p] > 0 and not (fg[p] and d[p] < z - near):
+                tested[s] += 1
+            if fg[p] and abs(z - d[p]) <= near:
+                explained[s] += 1
+        if fg[p] and d[p] > 0 and z < d[p] - tau:
+            r = z - (d[p] - tau)
+            w = _robust_weight(r, kernel, scale) * pw[p]
+            sq += r * r
+            if w != 0.0:
+                _moment_add(M, bm, ub, s, 0.0, 0.0, 1.0, x[p, 0], x[p, 1], z, r, w)
+        elif not fg[p] and d[p] > 0 and d[p] > z + tau and r1 > r0:
+            rr = int(np.round(v[p]))
+            cc = int(np.round(u[p]))
+            if r0 <= rr < r1 and c0 <= cc < c1:
+                qr[nq] = rr
+                qc[nq] = cc
+                qi[nq] = p
+                nq += 1
+    tr, tc = nearest_set_pixels(mask, qr[:nq], qc[:nq], (r0, r1, c0, c1))
+    for a in range(nq):
+        if not np.isfinite(tr[a]):
+            continue
+        p = qi[a]
+        s = seg[p]
+        z = x[p, 2]
+        for k in range(2):
+            if k == 0:
+                r = (u[p] - tc[a]) * z / fx
+                dx, dy, dz = 1.0, 0.0, -x[p, 0] / z
+            else:
+                r = (v[p] - tr[a]) * z / fy
+                dx, dy, dz = 0.0, 1.0, -x[p, 1] / z
+            w = _robust_weight(r, kernel, scale) * pw[p]
+            sq += r * r
+            if w != 0.0:
+                _moment_add(M, bm, ub, s, dx, dy, dz, x[p, 0], x[p, 1], z, r, w)
+    H, g = _moments_to_normal_equations(M, bm, axes, centres, moves)
+    return H, g, sq, explained, tested

@@ -31,10 +31,9 @@ from legmocap.tracking.chain import MOVES, ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import (
     ROBUST_KERNELS,
-    accumulate_rows,
     correspond_all,
     data_rows,
-    nearest_set_pixels,
+    visibility_rows,
     visible_samples,
 )
 
@@ -128,14 +127,6 @@ class DataTerm:
     weight_sum: float
     distances: np.ndarray  # (n,) distance of each data point to its match (inf: none)
     segment: np.ndarray  # (n,) segment of the match (-1: none)
-
-
-def _accumulate(state: ChainState, x, seg, D, r, w, H, g) -> None:
-    accumulate_rows(
-        np.ascontiguousarray(x), seg.astype(np.int64), np.ascontiguousarray(D),
-        np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(w, dtype=float),
-        state.axes, state.centres, MOVES, H, g,
-    )  # fmt: skip
 
 
 def normal_equations(H: np.ndarray) -> np.ndarray:
@@ -238,65 +229,14 @@ def model_to_data(
     )  # fmt: skip
     if len(x) == 0:
         return np.zeros((nq, nq)), np.zeros(nq), n_checked, 0.0, _NO_COVER
-    ui = np.round(u).astype(int)
-    vi = np.round(v).astype(int)
-    z = x[:, 2]
-    tau = config.free_space_margin_m
-    # coverage: visible model points confirmed by the observed depth at their pixel
-    occluded = fg & (d > 0) & (d < z - max(tau, config.inlier_distance_m))
-    tested = (d > 0) & ~occluded
-    explained = fg & (np.abs(z - d) <= max(tau, config.inlier_distance_m))
-    leg = s < 4  # the coverage is the leg's (the left thigh is often hidden behind it)
-    cover = (
-        np.bincount(s[explained & leg], minlength=4)[:4],
-        np.bincount(s[tested & leg], minlength=4)[:4],
-    )
-    xs_, ss_, Ds_, rs_, ws_ = [], [], [], [], []
-    # (a) in front of the observed foreground surface: push back along the optical axis
-    front = fg & (d > 0) & (z < d - tau)
-    if front.any():
-        D = np.zeros((int(front.sum()), 3))
-        D[:, 2] = 1.0
-        xs_.append(x[front])
-        ss_.append(s[front])
-        Ds_.append(D)
-        rs_.append(z[front] - (d[front] - tau))
-        ws_.append(pw[front])
-    # (b) over the background (observed depth behind the point): toward the silhouette
-    free = ~fg & (d > 0) & (d > z + tau)
-    if free.any() and frame.crop is not None:
-        r0, r1, c0, c1 = frame.crop
-        rr = vi[free]
-        cc = ui[free]
-        ok = (rr >= r0) & (rr < r1) & (cc >= c0) & (cc < c1)
-        tr, tc = nearest_set_pixels(frame.foreground, rr[ok], cc[ok], frame.crop)
-        found = np.isfinite(tr)  # always, as the crop holds the whole foreground
-        ok[ok] = found
-        tr, tc = tr[found], tc[found]
-        xf = x[free][ok]
-        zf = z[free][ok]
-        du = (u[free][ok] - tc) * zf / intrinsics.fx
-        dv = (v[free][ok] - tr) * zf / intrinsics.fy
-        one = np.ones(len(xf))
-        zero = np.zeros(len(xf))
-        for Dd, rr_ in (
-            (np.column_stack([one, zero, -xf[:, 0] / zf]), du),
-            (np.column_stack([zero, one, -xf[:, 1] / zf]), dv),
-        ):
-            xs_.append(xf)
-            ss_.append(s[free][ok])
-            Ds_.append(Dd)
-            rs_.append(rr_)
-            ws_.append(pw[free][ok])
-    if not rs_:
-        return np.zeros((nq, nq)), np.zeros(nq), n_checked, 0.0, cover
-    r = np.concatenate(rs_)
-    w = robust_weights(r, config.robust_kernel, config.robust_scale_m) * np.concatenate(ws_)
-    H = np.zeros((nq, nq))
-    g = np.zeros(nq)
-    _accumulate(state, np.concatenate(xs_), np.concatenate(ss_), np.concatenate(Ds_), r, w, H, g)
-    rms = float(np.sqrt(np.sum(r**2) / max(n_checked, 1)))
-    return normal_equations(H), g, n_checked, rms, cover
+    H, g, sq, explained, tested = visibility_rows(
+        x, s, pw, u, v, d, fg, frame.foreground, frame.crop or (0, 0, 0, 0),
+        float(intrinsics.fx), float(intrinsics.fy), float(config.free_space_margin_m),
+        float(config.inlier_distance_m), ROBUST_KERNELS.index(config.robust_kernel),
+        float(config.robust_scale_m), state.axes, state.centres, MOVES, len(state.poses),
+    )  # fmt: skip
+    rms = float(np.sqrt(sq / max(n_checked, 1)))
+    return normal_equations(H), g, n_checked, rms, (explained, tested)
 
 
 def _prior_robust_weights(r: np.ndarray, scale_m: float) -> np.ndarray:
