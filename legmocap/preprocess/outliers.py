@@ -308,10 +308,10 @@ def _kernel(p, z, xn, yn, gx, gy, ncx, ncy, x0, y0, cs, tau, k):  # pragma: no c
             c = 0
             for b in range(_NBINS):
                 hc[b] = 0
+            rr = np.inf if full else r2  # every point in the full search
             for cy in range(cy0, cy1 + 1):
                 lo_ = start[cy * ncx + cx0]
                 hi = start[cy * ncx + cx1 + 1]
-                rr = np.inf if full else r2
                 for oj in range(lo_, hi):
                     ex = psx[oj] - px
                     ey = psy[oj] - py

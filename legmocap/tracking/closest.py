@@ -145,6 +145,13 @@ class ModelIndex:
         return np.cumsum([0] + [len(s.points) for s in self.segments[:-1]])
 
     @cached_property
+    def weights(self) -> np.ndarray:
+        """(n_model_points,) ``point_weights``, or 1 everywhere when there are none."""
+        if self.point_weights is not None:
+            return np.ascontiguousarray(self.point_weights, float)
+        return np.ones(sum(len(s.points) for s in self.segments))
+
+    @cached_property
     def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The model-to-data samples of all segments in order (segment frames): points
         (M, 3), normals (M, 3), segment (M,) and weight (M,) (the hip taper, else 1)."""
@@ -153,9 +160,8 @@ class ModelIndex:
         nrm = np.concatenate([s.normals[i] for s, i in zip(self.segments, sel, strict=True)])
         seg = np.concatenate([np.full(len(i), k, np.int64) for k, i in enumerate(sel)])
         glob = np.concatenate([first + i for first, i in zip(self.offsets, sel, strict=True)])
-        w = self.point_weights[glob] if self.point_weights is not None else np.ones(len(glob))
         return (np.ascontiguousarray(pts, float), np.ascontiguousarray(nrm, float), seg,
-                np.ascontiguousarray(w, float))  # fmt: skip
+                self.weights[glob])  # fmt: skip
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}

@@ -279,6 +279,7 @@ def visible_samples(poses, sp, sn, sseg, sw, fx, fy, cx, cy, dist, depth, fg):  
         n_checked += 1
         if not wx[2] > 0.1:
             continue
+        # CameraIntrinsics.project: normalised coordinates, then the distortion model
         xn = wx[0] / wx[2]
         yn = wx[1] / wx[2]
         r2 = xn * xn + yn * yn
@@ -343,6 +344,8 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
         ey = xm[p, 1] - points[p, 1]
         ez = xm[p, 2] - points[p, 2]
         if max_tan > 0:
+            # a match far along the surface lies past the model's edge (a cut, a hole,
+            # another body part): it says nothing about the pose, it would drag sideways
             dn = ex * nw[p, 0] + ey * nw[p, 1] + ez * nw[p, 2]
             if ex * ex + ey * ey + ez * ez - dn * dn > max_tan * max_tan:
                 seg[p] = -1
@@ -603,7 +606,7 @@ def visibility_rows(x, seg, pw, u, v, d, fg, mask, crop, fx, fy, tau, inlier_m, 
     for p in range(m):
         z = x[p, 2]
         s = seg[p]
-        if s < 4:
+        if s < 4:  # the coverage is the leg's (the left thigh is often hidden behind it)
             if d[p] > 0 and not (fg[p] and d[p] < z - near):
                 tested[s] += 1
             if fg[p] and abs(z - d[p]) <= near:

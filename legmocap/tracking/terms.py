@@ -189,13 +189,10 @@ def data_to_model(
     """Normal equations of the data-to-model term (see module docstring; compiled:
     ``kernels.data_rows``)."""
     seg, idx, dist, xm, nw = correspondences(state, index, points, config)
-    pw = index.point_weights
-    if pw is None:
-        pw = np.ones(int(idx.max()) + 1 if len(idx) else 1)
     H, g, wsum, seg, dist = data_rows(
         np.ascontiguousarray(points, dtype=float), seg.astype(np.int64), idx.astype(np.int64),
         np.asarray(dist, float), np.ascontiguousarray(xm), np.ascontiguousarray(nw),
-        np.asarray(pw, float), float(config.max_tangential_m), bool(config.weight_by_point_count),
+        index.weights, float(config.max_tangential_m), bool(config.weight_by_point_count),
         float(config.left_thigh_weight), ROBUST_KERNELS.index(config.robust_kernel),
         float(config.robust_scale_m), float(config.point_to_plane_weight), state.axes,
         state.centres, MOVES, len(state.poses),
