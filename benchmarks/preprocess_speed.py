@@ -37,6 +37,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from legmocap.errors import FormatError  # noqa: E402
+from legmocap.preprocess.artifacts import hole_dense_mask  # noqa: E402
 from legmocap.preprocess.cloud import ProcessedCloud  # noqa: E402
 from legmocap.preprocess.floor import floor_keep_mask  # noqa: E402
 from legmocap.preprocess.normals import image_normals  # noqa: E402
@@ -308,6 +309,9 @@ def _v1_process(fp, depth, time_s):
     depth = np.asarray(depth)
     if depth.shape != fp.shape:
         raise FormatError(f"depth frame is {depth.shape}, the camera is {fp.shape}")
+    # the motion-artifact mask came later (session 7): v1 gets the same masked depth
+    artifact = hole_dense_mask(depth, c.motion_artifact_radius_px, c.motion_artifact_hole_fraction)
+    depth = np.where(artifact, 0, depth).astype(depth.dtype, copy=False)
     scale = np.float32(1.0 / fp.intrinsics.depth_scale)
     depth_m = depth.astype(np.float32) * scale
     flat = depth_m.ravel()

@@ -36,7 +36,7 @@ from legmocap.geometry.rotations import kabsch
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
-from legmocap.models.articulated import forward_kinematics, marker_positions
+from legmocap.models.articulated import COORDINATE_NAMES, forward_kinematics, marker_positions
 from legmocap.models.build import build_model
 from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
@@ -62,6 +62,9 @@ TARGETS = {"clean_rms": 1.0, "real_sd": 2.0, "real_rms": 3.0, "lm_mm": 10.0, "tr
 #: the shared sample's rate), twice the motion between frames
 LEVEL_FPS = {"clean": 30.0, "realistic": 15.0}
 
+#: the ankle's coordinate (not measured where the foot was not seen)
+ANKLE = COORDINATE_NAMES.index("ankle_dorsiflexion")
+
 
 @dataclasses.dataclass
 class CaseResult:
@@ -79,6 +82,8 @@ class CaseResult:
     #: that failure detection missed), and frames marked failed while tracked frames exist
     wrong_tracked: int = 0
     n_scored: int = 0
+    #: scored frames tracked with the ankle measured (the foot seen: FrameFit.segment_observed)
+    ankle_fraction: float = 1.0
 
 
 @dataclasses.dataclass
@@ -176,6 +181,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     wrong = 0
     t_total = 0.0
     truth_lm = truth.landmark_dict
+    foot_missing = np.zeros(T, bool)
+    foot_names = set(model.segments[3].landmarks_m)
     for i, cloud in case.clouds:
         t0 = time.process_time()  # CPU time of this process: the machine may be shared
         fit = tracker.step(cloud)
@@ -193,6 +200,10 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         m = dict(zip(names, pos, strict=False))
         est[i] = np.degrees(angles_from_landmarks(m))
         common = [n for n in names if n in truth_lm]
+        if not fit.segment_observed[3]:  # the foot was not seen: no ankle, no foot landmarks
+            foot_missing[i] = True
+            est[i, 4] = np.nan
+            common = [n for n in common if n not in foot_names]
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
         if np.sqrt(np.mean(lm_err[-1] ** 2)) * 1e3 > WRONG_MM:
@@ -200,13 +211,14 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     diff = est - truth.angles_deg
     cfg = config or TrackConfig()
     qf = filter_coordinates(q_all, case.fps, cfg.filter_cutoff_hz, cfg.filter_order,
-                            times_s=truth.times_s)  # fmt: skip
+                            times_s=truth.times_s, column_gaps={ANKLE: foot_missing})  # fmt: skip
     est_f = np.full((T, 5), np.nan)
     ok = np.all(np.isfinite(qf), axis=1)
     if ok.any():
         names, pos = marker_positions(model, forward_kinematics(model, qf[ok]))
         m = {n: pos[:, k] for k, n in enumerate(names)}
         est_f[ok] = np.degrees(angles_from_landmarks(m))
+    est_f[foot_missing, 4] = np.nan
     keep = np.array([i not in case.dropped and i not in case.zero for i in range(T)])
     lm_rmse = float(np.sqrt(np.mean(np.concatenate(lm_err) ** 2)) * 1e3) if lm_err else np.nan
     return CaseResult(
@@ -218,6 +230,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         est_filtered_deg=est_f[keep],
         landmark_rmse_mm=lm_rmse,
         tracked_fraction=n_tracked / max(scored, 1),
+        ankle_fraction=(n_tracked - int(foot_missing.sum())) / max(scored, 1),
         ms_per_frame=1e3 * t_total / max(len(case.clouds) - 1, 1),
         statuses=statuses,
         wrong_tracked=wrong,
@@ -317,7 +330,8 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     s = angle_stats(r, filtered)
     if not filtered:
         print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
-              f"{100 * r.tracked_fraction:.1f} %, tracking {r.ms_per_frame:.1f} CPU ms/frame, "
+              f"{100 * r.tracked_fraction:.1f} % (the ankle {100 * r.ankle_fraction:.1f} %), "
+              f"tracking {r.ms_per_frame:.1f} CPU ms/frame, "
               f"{r.statuses}, tracked but wrong (> {WRONG_MM:.0f} mm) {r.wrong_tracked} "
               f"of {r.n_scored}")  # fmt: skip
     kind = "filtered (2 Hz Butterworth, as exported)" if filtered else "raw per-frame"
@@ -331,7 +345,7 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
             np.all(s[:, 2] <= TARGETS["real_sd"]) and np.all(s[:, 0] <= TARGETS["real_rms"])
             and r.landmark_rmse_mm <= TARGETS["lm_mm"]
         )  # fmt: skip
-    ok = ok and r.tracked_fraction >= TARGETS["tracked"]
+    ok = ok and min(r.tracked_fraction, r.ankle_fraction) >= TARGETS["tracked"]
     print(f"  targets met: {'yes' if ok else 'NO'}")
     return ok
 

@@ -174,6 +174,17 @@ class PreprocessConfig:
         "exceeds outlier_mean_distance_m (0 = the thesis's fixed threshold only)",
         ge=0,
     )
+    motion_artifact_radius_px: int = _opt(
+        2,
+        "a pixel whose (2r+1)^2 window has motion_artifact_hole_fraction of its pixels "
+        "without a reading is treated as no reading (0: off): the edges of fast movement, "
+        "where the sensor's successive phase images disagree, decode to mixed depths or none",
+        ge=0,
+        le=10,
+    )
+    motion_artifact_hole_fraction: float = _opt(
+        0.25, "fraction of pixels without a reading that marks a motion artifact", gt=0, le=1
+    )
     normal_radius_px: int = _opt(
         2, "image-window half-width of the per-pixel normal fit", ge=1, le=10
     )
@@ -330,6 +341,14 @@ class TrackConfig:
         "a frame fails when the thigh, shank or foot has fewer data inliers than this "
         "(0: off); the pelvis (< 10 at 90 deg hip flexion) is checked only on recovery",
         ge=0,
+    )
+    max_foot_unread_fraction: float = _opt(
+        0.5,
+        "the ankle is not measured in a frame where more of the foot's camera-facing model "
+        "points than this project onto pixels without a reading (a foot blurred by a fast "
+        "swing: the fit of what is left of it turns the foot)",
+        ge=0,
+        le=1,
     )
     max_segment_rmse_m: float = _opt(
         0.008,

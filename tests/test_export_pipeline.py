@@ -93,3 +93,18 @@ def test_identity_or_nan_lab_frame_is_recomputed(tmp_path):
     assert not np.allclose(s1.trials[0].T_lab_camera, np.eye(4))
     y = read_trc(tmp_path / "a/walk.trc").marker("RASI")[:, 1]
     assert np.all(y > 0.8)  # the ASIS is about 0.93 m above the floor: Y is up
+
+
+def test_frames_without_the_ankle_are_left_out(tmp_path):
+    """A tracked frame whose foot the sensor did not see (no ankle angle) is left out of the
+    exports like an untracked one (``TrialResult.measured``)."""
+    result = make_result(n_frames=10, untracked=(2,))
+    walk = result.trials["walk"]
+    seen = np.ones((10, 4), bool)
+    seen[[5, 6], 3] = False
+    walk = replace(walk, segment_observed=seen)
+    np.testing.assert_array_equal(np.flatnonzero(~walk.measured), [2, 5, 6])
+    s = export(replace(result, trials={"walk": walk}), tmp_path, only="trc,angles")
+    assert s.trials[0].n_left_out == 3 and s.trials[0].n_exported == 7
+    trc = read_trc(tmp_path / "walk.trc")
+    np.testing.assert_array_equal(trc.frame_numbers, [1, 2, 4, 5, 8, 9, 10])

@@ -94,3 +94,31 @@ def test_rotation_vectors_are_unwrapped_before_filtering() -> None:
     q[:, 3:6] = r
     qf = filter_coordinates(q, FS)
     assert np.allclose(rotvec_to_matrix(qf[:, 3:6]), rotvec_to_matrix(r), atol=1e-3)
+
+
+def test_a_column_with_gaps_of_its_own() -> None:
+    """column_gaps: the ankle of frames whose foot was not seen is a gap of that column only;
+    the other columns are filtered as if it were measured, the column in runs that the gaps
+    split (no filtered sample mixes in the unmeasured values), which keep their raw value."""
+    rng = np.random.default_rng(2)
+    t = np.arange(90) / 30.0
+    q = np.column_stack([np.sin(2 * np.pi * 0.5 * t + k) for k in range(11)])
+    q[:, 3:6] *= 0.3
+    q += rng.normal(0, 0.01, q.shape)
+    q[40] = np.nan  # an untracked frame
+    gaps = np.zeros(90, bool)
+    gaps[[20, 21, 60]] = True
+    q[gaps, 10] += 0.5  # the chain's prediction: far off
+    out = filter_coordinates(q, 30.0, 2.0, column_gaps={10: gaps})
+    plain = filter_coordinates(q, 30.0, 2.0)
+    np.testing.assert_array_equal(out[:, :10], plain[:, :10])
+    own = q[:, 10].copy()
+    own[gaps] = np.nan
+    want = filter_trajectory(own[:, None], 30.0, 2.0)[:, 0]
+    np.testing.assert_array_equal(out[~gaps, 10], want[~gaps])
+    np.testing.assert_array_equal(out[gaps, 10], q[gaps, 10])
+    assert np.isnan(out[40]).all()
+    # the gaps' offset does not leak into the neighbours (it does without column_gaps)
+    near = np.array([18, 19, 22, 23, 58, 59, 61, 62])
+    assert np.abs(out[near, 10] - plain[near, 10]).max() > 0.02
+    assert np.abs(out[near, 10] - np.sin(2 * np.pi * 0.5 * t[near] + 10)).max() < 0.05

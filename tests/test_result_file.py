@@ -58,6 +58,7 @@ def _trial(name: str, n: int, seed: int, nan_frac: float = 0.2) -> TrialResult:
         T_lab_camera=np.eye(4) + 0.1 * np.diag(rng.normal(size=4)),
         segment_inliers=rng.integers(0, 900, (n, 4)).astype(np.int32),
         segment_coverage=nanify(rng.uniform(0, 1, (n, 4))),
+        segment_observed=(rng.random((n, 4)) > 0.2) & ~untracked[:, None],
     )
 
 
@@ -119,15 +120,19 @@ def test_round_trip(tmp_path, lengths: list[int], seed: int, mass: float | None)
 def test_per_segment_statistics_are_optional(tmp_path) -> None:
     """A trial without per-segment inliers and coverage is written with their fill values;
     a file written before they existed reads them as None."""
-    t = dataclasses.replace(_trial("a", 12, 4), segment_inliers=None, segment_coverage=None)
+    t = dataclasses.replace(_trial("a", 12, 4), segment_inliers=None, segment_coverage=None,
+                            segment_observed=None)  # fmt: skip
     path = write_result(tmp_path / "r.h5", _result({"a": t}))
     back = read_result(path).trials["a"]
     assert np.all(back.segment_inliers == 0) and back.segment_inliers.shape == (12, 4)
     assert np.all(np.isnan(back.segment_coverage))
+    assert back.segment_observed.all() and np.array_equal(back.measured, back.tracked)
     with h5py.File(path, "r+") as f:
         del f["trials/a/segment_inliers"], f["trials/a/segment_coverage"]
+        del f["trials/a/segment_observed"]
     old = read_result(path).trials["a"]
     assert old.segment_inliers is None and old.segment_coverage is None
+    assert old.segment_observed is None and np.array_equal(old.measured, old.tracked)
     bad = dataclasses.replace(t, segment_coverage=np.zeros((11, 4)))
     with pytest.raises(FormatError, match="segment_coverage has shape"):
         write_result(tmp_path / "bad.h5", _result({"a": bad}))

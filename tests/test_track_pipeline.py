@@ -51,6 +51,7 @@ class StandInTracker:
         self.q[9] = 0.8 * self.q[9] + 0.2 * (centre[0] * 3) + 0.01 * self.rng.normal()
         self.q[6] = 0.3 * np.sin(self.steps / 5)
         failed = self.steps % 7 == 0
+        seen = np.array([True, True, True, self.steps % 9 != 0])  # every 9th: foot not seen
         return FrameFit(
             q=np.full(11, np.nan) if failed else self.q.copy(),
             status="failed" if failed else "tracked",
@@ -61,6 +62,7 @@ class StandInTracker:
             segment_rmse_m=np.full(4, 0.004),
             segment_inliers=np.full(4, 100),
             time_s=cloud.time_s,
+            segment_observed=np.zeros(4, bool) if failed else seen,
         )
 
 
@@ -142,15 +144,21 @@ def test_result_content(files, reference) -> None:
     assert failed.sum() == 6  # every 7th fitted frame
     assert np.isnan(walk.q[~walk.tracked]).all() and np.isfinite(walk.q[walk.tracked]).all()
     assert np.isnan(walk.angles_rad[~walk.tracked]).all()
-    assert np.isfinite(walk.angles_rad[walk.tracked]).all()
+    # a tracked frame whose foot was not seen has no ankle angle, raw or filtered
+    no_foot = walk.tracked & ~walk.segment_observed[:, 3]
+    assert no_foot.sum() == 4 and np.array_equal(walk.measured, walk.tracked & ~no_foot)
+    for a in (walk.angles_rad, walk.angles_rad_raw):
+        assert np.isfinite(a[walk.tracked, :4]).all() and np.isfinite(a[walk.measured]).all()
+        assert np.isnan(a[no_foot, 4]).all()
     # filtered q feeds poses, markers and angles; raw angles come from the raw q
     poses, names, markers, angles = kinematics_from_q(result.model, walk.q_filtered)
+    angles[no_foot, 4] = np.nan
+    raw = kinematics_from_q(result.model, walk.q)[3]
+    raw[no_foot, 4] = np.nan
     assert np.allclose(walk.poses_camera, poses, equal_nan=True)
     assert np.allclose(walk.markers_camera_m, markers, equal_nan=True)
     assert np.allclose(walk.angles_rad, angles, equal_nan=True)
-    assert np.allclose(
-        walk.angles_rad_raw, kinematics_from_q(result.model, walk.q)[3], equal_nan=True
-    )
+    assert np.allclose(walk.angles_rad_raw, raw, equal_nan=True)
     assert walk.marker_names == MODEL.marker_names
     tr = walk.tracked
     assert np.std(np.diff(walk.q_filtered[tr, 9])) < np.std(np.diff(walk.q[tr, 9]))
@@ -165,6 +173,7 @@ def test_result_content(files, reference) -> None:
     by_name = {s.name: s for s in summaries}
     assert set(by_name) == {"walk", "kick", "tiny"}
     assert by_name["walk"].failed == 6 and by_name["walk"].no_data == 2
+    assert by_name["walk"].no_ankle == 4
 
 
 class _Stop(Exception):

@@ -237,11 +237,9 @@ def test_unseen_pelvis_orientation_is_held(leg):
 def test_a_leg_segment_fitting_much_looser_than_recently_fails(leg):
     """Every fit is held to the leg segments' recent RMS (twice their median + 1 mm): a
     swing fitted loosely to a smeared shank is searched again, not kept."""
-    from types import SimpleNamespace
-
     model, dense = leg
     tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
-    rms = lambda *mm: SimpleNamespace(segment_rmse_m=np.array([np.nan, *mm]) * 1e-3)  # noqa: E731
+    rms = lambda *mm: FitStats(0.003, 0.9, np.array([np.nan, *mm]) * 1e-3, np.full(4, 100))  # noqa: E731
     assert tracker._segments_like_recent(rms(9.0, 9.0, 9.0))  # no history yet: no check
     recent = FitStats(0.0027, 0.86, np.array([3.5, 2.6, 2.5, 3.4]) * 1e-3, np.full(4, 100))
     tracker._recent = [recent] * 5

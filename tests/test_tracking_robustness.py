@@ -13,8 +13,10 @@ from _tracking_fixtures import (
     pose,
     render_cloud,
 )
+from scipy.ndimage import binary_dilation
 
 from legmocap.config import TrackConfig
+from legmocap.geometry.rotations import transform_points
 from legmocap.models.articulated import forward_kinematics
 from legmocap.tracking import Tracker
 
@@ -182,3 +184,45 @@ def test_temporal_prior_is_robust_except_for_the_pelvis_orientation():
     assert prior_rows(q, q_pred, quadratic, scale=1.0)[2][9] == pytest.approx(
         quadratic.temporal_prior_weight
     )
+
+
+def _blur_foot(model, dense, q, cloud: ProcessedCloud) -> ProcessedCloud:
+    """The cloud with the foot's pixels (grown by 2 px) read as nothing: a foot blurred by a
+    fast swing after the motion-artifact mask of the frame processing."""
+    foot = transform_points(forward_kinematics(model, q)[3], dense[model.segments[3].name][0])
+    u, v = INTRINSICS.project(foot)
+    mask = np.zeros(cloud.depth_m.shape, bool)
+    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+    ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
+    mask[vi[ok], ui[ok]] = True
+    mask = binary_dilation(mask, iterations=2)
+    depth = np.where(mask, 0.0, cloud.depth_m).astype(np.float32)
+    fg = cloud.foreground & ~mask
+    rays = INTRINSICS.pixel_rays()[fg]
+    z = depth[fg].astype(float)
+    points = np.column_stack([rays[:, 0] * z, rays[:, 1] * z, z])
+    return ProcessedCloud(points, None, depth, fg, cloud.time_s)
+
+
+def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
+    """Frames whose foot the depth image does not see are tracked (hip and knee measured)
+    with ``segment_observed[3]`` False, so that the ankle is not reported; the foot is seen
+    and fitted again afterwards."""
+    model, dense = leg
+    rng = np.random.default_rng(6)
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    for i in range(12):
+        t = i / 30
+        q = motion(model, t)
+        cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
+        blurred = 4 <= i < 7
+        if blurred:
+            cloud = _blur_foot(model, dense, q, cloud)
+        f = tracker.step(cloud)
+        assert f.tracked, (i, f.status)
+        assert bool(f.segment_observed[3]) != blurred, (i, f.segment_observed)
+        assert np.all(f.segment_observed[1:3])
+        err = np.degrees(np.abs(f.q[6:] - q[6:]))
+        assert err[:4].max() < TOL_DEG, (i, err)  # hip and knee
+        if not blurred:
+            assert err[4] < TOL_DEG, (i, err)

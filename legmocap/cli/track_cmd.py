@@ -106,7 +106,9 @@ def track(
 
 def _print_summaries(summaries: list) -> None:
     for s in summaries:
+        ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
         click.echo(
             f"trial {s.name}: {s.n_frames} frames, tracked {s.tracked}, re-initialised "
-            f"{s.reinitialised}, failed {s.failed}, no data {s.no_data} ({s.fps:.1f} frames/s)"
+            f"{s.reinitialised}, failed {s.failed}, no data {s.no_data}{ankle} "
+            f"({s.fps:.1f} frames/s)"
         )

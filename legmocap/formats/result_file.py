@@ -14,9 +14,11 @@ Layout::
                       angles_rad_raw (T, 5), angles_rad (T, 5), rmse_m (T,),
                       inlier_ratio (T,), iterations (T,) int32, converged (T,) bool,
                       segment_rmse_m (T, 4), segment_inliers (T, 4) int32,
-                      segment_coverage (T, 4), T_lab_camera (4, 4)
+                      segment_coverage (T, 4), segment_observed (T, 4) bool,
+                      T_lab_camera (4, 4)
 
-Every array has time as its first axis; NaN where a frame was not tracked.
+Every array has time as its first axis; NaN where a frame was not tracked (the ankle angle
+also where the foot was not seen: ``segment_observed``).
 """
 
 from __future__ import annotations
@@ -79,6 +81,7 @@ _TRIAL_ARRAYS: dict[str, tuple[tuple, Any]] = {
 _OPTIONAL_ARRAYS: dict[str, tuple[tuple, Any, Any]] = {
     "segment_inliers": ((len(SEGMENTS),), np.int32, 0),
     "segment_coverage": ((len(SEGMENTS),), np.float64, np.nan),
+    "segment_observed": ((len(SEGMENTS),), np.bool_, True),
 }
 
 
@@ -111,6 +114,9 @@ class TrialResult:
     #: (T, 4) data inliers and model-side coverage per segment (None in older files)
     segment_inliers: np.ndarray | None = None
     segment_coverage: np.ndarray | None = None
+    #: (T, 4) bool, False where the depth image did not see the segment (None in older
+    #: files: all seen); a tracked frame whose foot was not seen has no ankle angle
+    segment_observed: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -121,6 +127,14 @@ class TrialResult:
         """(T,) bool: status tracked or reinitialised."""
         s = np.asarray(self.status)
         return (s == STATUS_CODES["tracked"]) | (s == STATUS_CODES["reinitialised"])
+
+    @property
+    def measured(self) -> np.ndarray:
+        """(T,) bool: tracked with all five angles measured (the foot seen): the frames
+        the exports carry."""
+        if self.segment_observed is None:
+            return self.tracked
+        return self.tracked & np.asarray(self.segment_observed, bool)[:, 3]
 
     @property
     def markers_lab_m(self) -> np.ndarray:

@@ -142,14 +142,29 @@ def filter_coordinates(
     times_s: np.ndarray | None = None,
     rotvec_columns: slice = slice(3, 6),
     correct_cutoff: bool = True,
+    column_gaps: dict[int, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Low-pass generalised coordinates q (T, n) (NaN rows = untracked, kept NaN).
 
     The rotation-vector columns are unwrapped first (:func:`unwrap_rotvec`), so the filter
     sees a continuous orientation; every other column is an angle or a position.
+    column_gaps : {column: (T,) bool} frames where that column alone was not measured (the
+    ankle of a frame whose foot was not seen): the column is filtered in runs of its own
+    that these frames split, so that no filtered sample mixes in the unmeasured values,
+    which it keeps unfiltered (a complete chain for the other segments; not a measurement).
     """
     q = np.array(q, float)
     q[:, rotvec_columns] = unwrap_rotvec(q[:, rotvec_columns])
-    return filter_trajectory(
+    out = filter_trajectory(
         q, fs_hz, cutoff_hz, order, times_s=times_s, correct_cutoff=correct_cutoff
     )
+    for col, gaps in (column_gaps or {}).items():
+        gaps = np.asarray(gaps, bool)
+        if not gaps.any():
+            continue
+        x = np.where(gaps | ~np.all(np.isfinite(q), axis=1), np.nan, q[:, col])
+        xf = filter_trajectory(
+            x, fs_hz, cutoff_hz, order, times_s=times_s, correct_cutoff=correct_cutoff
+        )
+        out[:, col] = np.where(gaps, q[:, col], xf)
+    return out

@@ -18,8 +18,9 @@ file                                   content
 ``export.json``                        what was written, frames left out, lab frame, mass
 =====================================  =====================================================
 
-Frames that were not tracked are left out of every table, never written as NaN and never
-interpolated. In the TRC, ``Frame#`` keeps the original frame numbers, so the gaps show;
+Frames that were not tracked, and tracked frames whose foot the sensor did not see (no
+ankle angle: ``TrialResult.measured``), are left out of every table, never written as NaN
+and never interpolated. In the TRC, ``Frame#`` keeps the original frame numbers, so the gaps show;
 ``[export] trc_untracked = "empty"`` keeps those rows with empty cells instead (OpenSim
 reads them as missing markers, but its IK fails on a frame without any marker). The
 whole export is staged in a temporary folder and moved into place only when complete.
@@ -159,7 +160,8 @@ def select_kinds(only: Iterable[str] | str | None) -> tuple[str, ...]:
 def _prepare_trial(model: ArticulatedModel, floor_plane, trial, n_lab_frames: int) -> _Trial:
     q = np.asarray(trial.q_filtered, float)
     n = len(q)
-    tracked = np.asarray(trial.tracked, bool) & np.all(np.isfinite(q), axis=1)
+    # frames tracked with all five angles: a frame whose foot was not seen has no ankle
+    tracked = np.asarray(trial.measured, bool) & np.all(np.isfinite(q), axis=1)
     T_lab = np.asarray(getattr(trial, "T_lab_camera", np.full((4, 4), np.nan)), float)
     poses_cam = np.full((n, 4, 4, 4), np.nan)
     if tracked.any():
@@ -274,7 +276,8 @@ def _workflow_note(trials: list[_Trial], body_mass_kg: float) -> str:
         "  (knee_angle_r = -flexion; pelvis origin 2 cm posterior, 3 cm inferior of mid-ASIS).",
         "- In the GUI: File > Open Model `model.osim`, then File > Load Motion `<trial>.mot`.",
         "",
-        "Frames that were not tracked are left out (the .trc's Frame# shows the gaps).",
+        "Frames that were not tracked, or whose foot the sensor did not see (no ankle",
+        "angle), are left out (the .trc's Frame# shows the gaps).",
         "",
     ]
     return "\n".join(lines)

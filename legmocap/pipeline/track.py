@@ -43,6 +43,7 @@ from legmocap.formats.hashing import file_sha256
 from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
+from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import (
     COORDINATE_NAMES,
     N_COORDINATES,
@@ -67,6 +68,9 @@ ProgressFn = Callable[[str, int, int], None]
 TrackerFactory = Callable[..., Any]
 
 _CHUNK_FRAMES = 16
+#: the ankle's coordinate and angle: not measured where the foot was not seen
+ANKLE_COORDINATE = COORDINATE_NAMES.index("ankle_dorsiflexion")
+ANKLE_ANGLE = ANGLES.index("ankle_dorsiflexion")
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,7 @@ class TrialSummary:
     failed: int
     no_data: int
     fps: float  # frames processed per second of wall time (this run)
+    no_ankle: int = 0  # tracked frames whose foot was not seen (no ankle angle)
 
 
 def _utc_now() -> str:
@@ -166,6 +171,7 @@ _PER_FRAME = {
     "segment_rmse_m": ((4,), np.float64, np.nan),
     "segment_inliers": ((4,), np.int32, 0),
     "segment_coverage": ((4,), np.float64, np.nan),  # NaN: too few points to test
+    "segment_observed": ((4,), np.bool_, False),  # False: the depth image did not see it
 }
 
 
@@ -264,6 +270,9 @@ def _record(arrays: dict[str, np.ndarray], i: int, fit: Any) -> None:
     arrays["segment_coverage"][i] = np.asarray(
         getattr(fit, "segment_coverage", np.full(4, np.nan)), float
     )
+    arrays["segment_observed"][i] = np.asarray(
+        getattr(fit, "segment_observed", np.full(4, tracked)), bool
+    )
 
 
 def _default_tracker_factory() -> TrackerFactory:
@@ -288,14 +297,23 @@ def _finish_trial(
     steps = np.diff(times_s)
     fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
     tc = config.track
+    tracked = np.isin(arrays["status"], (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"]))
+    # a tracked frame whose foot the depth image did not see: no ankle (the chain's
+    # prediction carries the foot, which is not a measurement)
+    foot_unseen = tracked & ~arrays["segment_observed"][:, 3]
     q_f = q.copy()
     if np.isfinite(q).all(axis=1).any() and tc.filter_cutoff_hz < fs / 2:
-        q_f = filter_coordinates(q, fs, tc.filter_cutoff_hz, tc.filter_order, times_s=times_s)
+        q_f = filter_coordinates(q, fs, tc.filter_cutoff_hz, tc.filter_order, times_s=times_s,
+                                 column_gaps={ANKLE_COORDINATE: foot_unseen})  # fmt: skip
     elif np.isfinite(q).any():
         notes["filter"] = f"not filtered: cut-off {tc.filter_cutoff_hz} Hz >= Nyquist {fs / 2}"
     _, names, _, angles_raw = kinematics_from_q(model, q)
     poses, names, markers, angles = kinematics_from_q(model, q_f)
-    tracked = np.isin(arrays["status"], (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"]))
+    angles_raw[foot_unseen, ANKLE_ANGLE] = np.nan
+    angles[foot_unseen, ANKLE_ANGLE] = np.nan
+    if foot_unseen.any():
+        notes["ankle"] = (f"{int(foot_unseen.sum())} tracked frames without the ankle "
+                          "(foot not seen)")  # fmt: skip
     T_lab_camera = np.eye(4)
     try:
         from legmocap.kinematics.lab_frame import lab_frame_from_tracking
@@ -328,6 +346,7 @@ def _finish_trial(
         T_lab_camera=T_lab_camera,
         segment_inliers=arrays["segment_inliers"],
         segment_coverage=arrays["segment_coverage"],
+        segment_observed=arrays["segment_observed"],
     )
 
 
@@ -502,6 +521,7 @@ def track_session(
                         failed=c["failed"],
                         no_data=c["no_data"],
                         fps=(n - start) / run_s if run_s > 0 else float("nan"),
+                        no_ankle=int(np.sum(results[name].tracked & ~results[name].measured)),
                     )
                 )
         provenance = {

@@ -2,6 +2,8 @@
 
 Steps (every parameter from :class:`legmocap.config.PreprocessConfig`):
 
+0. motion artifacts (:mod:`.artifacts`): pixels amid many without a reading become no
+   reading (the mixed depths at the edges of fast movement);
 1. depth -> metres; pixels with no reading or outside ``[min_depth_m, max_depth_m]`` drop;
    every reading is corrected by the sensor's systematic error ``depth_offset_m`` (the
    range and background tests use the readings as delivered);
@@ -30,6 +32,7 @@ import numpy as np
 from legmocap.config import PreprocessConfig
 from legmocap.errors import FormatError
 from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.preprocess.artifacts import hole_dense_mask
 from legmocap.preprocess.background import background_min_depth, background_threshold
 from legmocap.preprocess.cloud import ProcessedCloud
 from legmocap.preprocess.floor import fit_floor_plane, floor_keep_mask
@@ -137,6 +140,11 @@ class FrameProcessor:
         depth = np.asarray(depth)
         if depth.shape != self.shape:
             raise FormatError(f"depth frame is {depth.shape}, the camera is {self.shape}")
+        if c.motion_artifact_radius_px > 0:
+            artifact = hole_dense_mask(
+                depth, c.motion_artifact_radius_px, c.motion_artifact_hole_fraction
+            )
+            depth = np.where(artifact, 0, depth).astype(depth.dtype, copy=False)
         scale = np.float32(1.0 / self.intrinsics.depth_scale)
         # comparisons in float32 (numpy's rule for a float32 array and a Python float)
         flat_m, idx, points = _depth_to_points(

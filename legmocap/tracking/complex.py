@@ -168,6 +168,6 @@ def solve_complex(
     state: ChainState = chain_state(model, q)
     dt = data_to_model(state, index, frame.points, config)
     stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
-    _, _, _, rms, (n_expl, n_test) = model_to_data(state, index, frame, intrinsics, config)
-    stats = with_coverage(stats, n_expl, n_test, rms)
+    _, _, _, rms, cover = model_to_data(state, index, frame, intrinsics, config)
+    stats = with_coverage(stats, cover, rms)
     return SolveResult(q=q, converged=converged, iterations=evals, stats=stats)

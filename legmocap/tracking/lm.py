@@ -35,6 +35,10 @@ CYCLE_REVERSALS = 2
 _STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 11)
 
 
+#: fewest tested model points that make a coverage (of the frame, of a segment)
+MIN_TESTED = 20
+
+
 @dataclass(frozen=True)
 class FitStats:
     """Quality of a fit.
@@ -46,7 +50,10 @@ class FitStats:
     image); this stays meaningful when the cloud holds more than the leg (trunk, other leg).
     segment_rmse_m, segment_inliers : per segment; free_space_rms_m : RMS visibility
     violation of the model points; segment_coverage : (4,) the coverage per segment (NaN
-    where fewer than MIN_TESTED of its model points could be tested).
+    where fewer than MIN_TESTED of its model points could be tested); segment_tested : (4,)
+    how many of each segment's model points could be tested (-1: no depth image);
+    segment_unread : (4,) the fraction of each segment's camera-facing model points in the
+    image that project onto pixels without a reading (NaN: none, or no depth image).
     """
 
     rmse_m: float
@@ -56,6 +63,16 @@ class FitStats:
     free_space_rms_m: float = 0.0
     segment_coverage: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
     left_inliers: int = 0  # data inliers of the left thigh (a 14-coordinate fit)
+    segment_tested: np.ndarray = field(default_factory=lambda: np.full(4, -1))
+    segment_unread: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+
+    @property
+    def segment_unobserved(self) -> np.ndarray:
+        """(4,) bool: the depth image could test fewer than MIN_TESTED of the segment's
+        camera-facing model points (no reading where it projects, or hidden behind nearer
+        foreground), so its data count says nothing about the fit."""
+        t = np.asarray(self.segment_tested)
+        return (t >= 0) & (t < MIN_TESTED)
 
     @property
     def score(self) -> float:
@@ -71,22 +88,19 @@ class SolveResult:
     stats: FitStats
 
 
-#: fewest tested model points that make a coverage (of the frame, of a segment)
-MIN_TESTED = 20
-
-
-def with_coverage(stats: FitStats, explained: np.ndarray, tested: np.ndarray,
-                  free_space_rms_m: float) -> FitStats:  # fmt: skip
-    """The stats with the model-side coverage of ``model_to_data`` (counts per segment,
-    (4,)): the frame's (when at least MIN_TESTED points were tested; else the data-side
-    inlier ratio stays) and each segment's."""
+def with_coverage(stats: FitStats, cover: tuple, free_space_rms_m: float) -> FitStats:
+    """The stats with the model-side coverage of ``model_to_data`` (``cover``: explained,
+    tested, unread per segment, (4,) each): the frame's (when at least MIN_TESTED points were
+    tested; else the data-side inlier ratio stays) and each segment's."""
+    explained, tested, unread = cover
     explained, tested = np.asarray(explained), np.asarray(tested)
     total = int(tested.sum())
     coverage = int(explained.sum()) / total if total >= MIN_TESTED else stats.inlier_ratio
     with np.errstate(invalid="ignore", divide="ignore"):
         per_segment = np.where(tested >= MIN_TESTED, explained / np.maximum(tested, 1), np.nan)
     return FitStats(stats.rmse_m, coverage, stats.segment_rmse_m, stats.segment_inliers,
-                    free_space_rms_m, per_segment, stats.left_inliers)  # fmt: skip
+                    free_space_rms_m, per_segment, stats.left_inliers,
+                    tested.astype(int), np.asarray(unread, float))  # fmt: skip
 
 
 def fit_stats(
@@ -157,14 +171,12 @@ def solve_lm(
         stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
         scale = max(dt.weight_sum, 1.0)
         H, g = dt.H.copy(), dt.g.copy()
-        Hm, gm, n_checked, rms, (n_expl, n_test) = model_to_data(
-            state, index, frame, intrinsics, config
-        )
+        Hm, gm, n_checked, rms, cover = model_to_data(state, index, frame, intrinsics, config)
         if use_model_to_data and config.free_space_weight > 0:
             k = config.free_space_weight * scale / max(n_checked, 1)
             H += k * Hm
             g += k * gm
-        stats = with_coverage(stats, n_expl, n_test, rms)
+        stats = with_coverage(stats, cover, rms)
         Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor, stats.left_inliers)
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])

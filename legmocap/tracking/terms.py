@@ -56,8 +56,9 @@ JOINT_LIMITS_RAD = np.radians(
 LEFT_HIP_LIMITS_RAD = np.radians(np.array([[-35.0, 140.0], [-50.0, 45.0], [-55.0, 55.0]]))
 #: lever arm (m) turning rotation coordinates into lengths in the priors
 LEVER_M = 0.1
-#: the coverage counts of a frame without a depth image (explained, tested per segment)
-_NO_COVER = (np.zeros(4, np.int64), np.zeros(4, np.int64))
+#: the coverage counts of a frame without a depth image (explained, tested per segment) and
+#: the unread fractions (none: NaN)
+_NO_COVER = (np.zeros(4, np.int64), np.zeros(4, np.int64), np.full(4, np.nan))
 #: the silhouette term acts within the foreground's bounding box grown by this (pixels)
 SILHOUETTE_MARGIN_PX = 40
 
@@ -208,11 +209,12 @@ def model_to_data(
     config: TrackConfig,
 ) -> tuple[np.ndarray, np.ndarray, int, float, tuple[int, int]]:
     """Normal equations of the free-space and silhouette rows (unit weights per row; the
-    caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested)):
+    caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested, unread)):
     n_checked model points faced the camera; rms_m is the RMS violation over them; of the
     n_tested (4,) per segment that project onto a reading and are not hidden behind nearer
     foreground, n_explained (4,) lie within ``inlier_distance_m`` of the observed depth (the
-    coverage).
+    coverage); unread (4,) is the fraction of each segment's camera-facing points in the
+    image that project onto pixels without a reading (NaN: none in the image).
     """
     nq = len(state.q)
     if frame.depth_m is None or frame.foreground is None:
@@ -233,7 +235,10 @@ def model_to_data(
         float(config.robust_scale_m), state.axes, state.centres, MOVES, len(state.poses),
     )  # fmt: skip
     rms = float(np.sqrt(sq / max(n_checked, 1)))
-    return normal_equations(H), g, n_checked, rms, (explained, tested)
+    kept = np.bincount(s, minlength=4)[:4]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unread = np.bincount(s[d <= 0], minlength=4)[:4] / kept
+    return normal_equations(H), g, n_checked, rms, (explained, tested, unread)
 
 
 def _prior_robust_weights(r: np.ndarray, scale_m: float) -> np.ndarray:

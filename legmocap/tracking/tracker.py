@@ -72,7 +72,8 @@ class FrameFit:
     q : (11,) coordinates (NaN unless tracked or reinitialised); status : one of STATUSES;
     rmse_m, inlier_ratio : data-to-model fit; segment_rmse_m : (4,); segment_inliers : (4,)
     int; time_s : the frame's time; segment_coverage : (4,) each segment's model-side
-    coverage (NaN: too few of its points could be tested).
+    coverage (NaN: too few of its points could be tested); segment_observed : (4,) bool,
+    False for a foot the depth image could not see (then the ankle is not measured).
     """
 
     q: np.ndarray
@@ -85,6 +86,7 @@ class FrameFit:
     segment_inliers: np.ndarray
     time_s: float
     segment_coverage: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    segment_observed: np.ndarray = field(default_factory=lambda: np.ones(4, bool))
 
     @property
     def tracked(self) -> bool:
@@ -227,6 +229,7 @@ class Tracker:
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
         checked = np.isfinite(rms) & np.isfinite(limit)
+        checked[-1] &= self._foot_seen(s)  # a foot the image did not see is not judged
         return bool(np.all(rms[checked] <= limit[checked]))
 
     def _segments_ok(self, s) -> bool:
@@ -234,7 +237,14 @@ class Tracker:
         no segment with data fits loosely.
 
         A leg segment with (almost) no data is not tracked (e.g. the leg model on the other
-        leg). The pelvis is exempt from the count: a lateral view sees 0-25 of its points
+        leg). A foot the depth image did not see (:meth:`_foot_seen`: blurred by a fast
+        swing, so that its pixels have no reading, or behind nearer foreground) is neither
+        counted nor judged: the frame's hip and knee are measured, the ankle is not
+        (``FrameFit.segment_observed``; the chain and the temporal prior carry the foot).
+        A thigh or shank without data fails the frame: held
+        by the prior alone, they drifted into the unread pixels and stayed there (kick
+        with motion smear, 30 Hz: hip rotation 58 deg off for 14 frames). The pelvis is
+        exempt from the count: a lateral view sees 0-25 of its points
         even when the fit is right (realistic flex90 and gait: 0-9 inliers on good frames),
         and failing those frames sent good tracking into recovery. A leg lost onto the trunk
         or the other leg fits loosely everywhere: thigh/shank/foot RMS ~9-12 mm against
@@ -244,14 +254,26 @@ class Tracker:
         it is held to ``max_rmse_m`` instead.
         """
         n = np.asarray(s.segment_inliers)[1:]
-        if int(np.min(n)) < self.config.min_segment_inliers:
+        foot_seen = self._foot_seen(s)
+        few = n < self.config.min_segment_inliers
+        few[-1] &= foot_seen
+        if np.any(few):
             return False
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = self.config.max_segment_rmse_m
         if self.config.solver != "lm":
             limit = max(limit, self.config.max_rmse_m)
         checked = n >= max(self.config.min_segment_inliers, 1)
+        checked[-1] &= foot_seen
         return bool(np.all(rms[checked] <= limit))
+
+    def _foot_seen(self, s: FitStats) -> bool:
+        """Whether the depth image saw the foot: it could test MIN_TESTED of its model points
+        and at most ``max_foot_unread_fraction`` of them project onto pixels without a
+        reading (realistic gait at 15 Hz: ankle errors 5-13 deg on the frames above 0.5,
+        at most 4 deg below)."""
+        unread = float(np.asarray(s.segment_unread, float)[3])
+        return not (bool(s.segment_unobserved[3]) or unread > self.config.max_foot_unread_fraction)
 
     def _plausible(self, q: np.ndarray) -> bool:
         """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
@@ -390,7 +412,19 @@ class Tracker:
             segment_inliers=np.asarray(s.segment_inliers, int),
             time_s=time_s,
             segment_coverage=np.asarray(s.segment_coverage, float),
+            segment_observed=self._observed(s) if keep_q else np.zeros(4, bool),
         )
+
+    def _observed(self, s: FitStats) -> np.ndarray:
+        """(4,) bool: False for a segment with fewer than ``min_segment_inliers`` data
+        inliers that the depth image could not test (``FitStats.segment_unobserved``), and
+        for a foot it did not see (:meth:`_foot_seen`): the pelvis often (a lateral view),
+        the foot in a fast swing; thigh and shank never in a tracked frame
+        (``_segments_ok``)."""
+        few = np.asarray(s.segment_inliers) < max(self.config.min_segment_inliers, 1)
+        seen = ~(few & np.asarray(s.segment_unobserved))
+        seen[3] &= self._foot_seen(s)
+        return seen
 
     def _empty(self, time_s: float, status: str) -> FrameFit:
         return FrameFit(
@@ -403,6 +437,7 @@ class Tracker:
             segment_rmse_m=np.full(4, np.nan),
             segment_inliers=np.zeros(4, int),
             time_s=time_s,
+            segment_observed=np.zeros(4, bool),
         )
 
 
