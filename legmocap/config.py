@@ -350,6 +350,13 @@ class TrackConfig:
         ge=0,
         le=1,
     )
+    max_limb_unread_fraction: float = _opt(
+        0.75,
+        "a frame fails when more of the thigh's or shank's camera-facing model points than "
+        "this project onto pixels without a reading (a limb blurred by a fast swing)",
+        ge=0,
+        le=1,
+    )
     max_segment_rmse_m: float = _opt(
         0.008,
         "a frame fails when the thigh's, shank's or foot's RMS residual (of its data "

@@ -186,16 +186,19 @@ def test_temporal_prior_is_robust_except_for_the_pelvis_orientation():
     )
 
 
-def _blur_foot(model, dense, q, cloud: ProcessedCloud) -> ProcessedCloud:
-    """The cloud with the foot's pixels (grown by 2 px) read as nothing: a foot blurred by a
-    fast swing after the motion-artifact mask of the frame processing."""
-    foot = transform_points(forward_kinematics(model, q)[3], dense[model.segments[3].name][0])
-    u, v = INTRINSICS.project(foot)
+def _blur(model, dense, q, cloud: ProcessedCloud, segments=(3,), keep=0.0) -> ProcessedCloud:
+    """The cloud with the pixels of ``segments`` (grown by 2 px) read as nothing but a random
+    share ``keep`` of them: a foot (or shank) blurred by a fast swing after the
+    motion-artifact mask of the frame processing."""
+    poses = forward_kinematics(model, q)
+    pts = [transform_points(poses[k], dense[model.segments[k].name][0]) for k in segments]
+    u, v = INTRINSICS.project(np.concatenate(pts))
     mask = np.zeros(cloud.depth_m.shape, bool)
     ui, vi = np.round(u).astype(int), np.round(v).astype(int)
     ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
     mask[vi[ok], ui[ok]] = True
     mask = binary_dilation(mask, iterations=2)
+    mask &= np.random.default_rng(1).random(mask.shape) >= keep
     depth = np.where(mask, 0.0, cloud.depth_m).astype(np.float32)
     fg = cloud.foreground & ~mask
     rays = INTRINSICS.pixel_rays()[fg]
@@ -217,7 +220,7 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
         cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
         blurred = 4 <= i < 7
         if blurred:
-            cloud = _blur_foot(model, dense, q, cloud)
+            cloud = _blur(model, dense, q, cloud)
         f = tracker.step(cloud)
         assert f.tracked, (i, f.status)
         assert bool(f.segment_observed[3]) != blurred, (i, f.segment_observed)
@@ -226,3 +229,30 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
         assert err[:4].max() < TOL_DEG, (i, err)  # hip and knee
         if not blurred:
             assert err[4] < TOL_DEG, (i, err)
+
+
+@pytest.mark.parametrize("limit", [0.75, 1.0])
+def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit):
+    """A shank the depth image barely sees (a few of its pixels read, more than
+    ``max_limb_unread_fraction`` of its model points on pixels without a reading) is not
+    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept)."""
+    model, dense = leg
+    rng = np.random.default_rng(7)
+    cfg = TrackConfig(max_limb_unread_fraction=limit)
+    tracker = Tracker(model, cfg, INTRINSICS, floor_plane=FLOOR)
+    out = []
+    for i in range(10):
+        t = i / 30
+        q = motion(model, t)
+        cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
+        if i in (4, 5):
+            cloud = _blur(model, dense, q, cloud, segments=(2, 3), keep=0.15)
+        f = tracker.step(cloud)
+        err = np.degrees(np.abs(f.q[6:] - q[6:])).max() if f.tracked else np.nan
+        out.append(("blur" if i in (4, 5) else "ok", f.status, err))
+    blurred = [s for k, s, _ in out if k == "blur"]
+    if limit < 1:
+        assert blurred == ["failed", "failed"], out
+    else:  # the shank's few points keep it tracked (and the foot not seen)
+        assert "failed" not in blurred, out
+    assert_tracked_again(out, 4)

@@ -241,10 +241,12 @@ class Tracker:
         swing, so that its pixels have no reading, or behind nearer foreground) is neither
         counted nor judged: the frame's hip and knee are measured, the ankle is not
         (``FrameFit.segment_observed``; the chain and the temporal prior carry the foot).
-        A thigh or shank without data fails the frame: held
-        by the prior alone, they drifted into the unread pixels and stayed there (kick
-        with motion smear, 30 Hz: hip rotation 58 deg off for 14 frames). The pelvis is
-        exempt from the count: a lateral view sees 0-25 of its points
+        A thigh or shank without data fails the frame (held by the prior alone, they
+        drifted into the unread pixels and stayed there: kick with motion smear at 30 Hz,
+        hip rotation 58 deg off for 14 frames), and so does one with more than
+        ``max_limb_unread_fraction`` of its model points on pixels without a reading
+        (realistic kick: a shank 91 % unread, fitted 9 deg off, landmarks 53 mm). The pelvis
+        is exempt from the count: a lateral view sees 0-25 of its points
         even when the fit is right (realistic flex90 and gait: 0-9 inliers on good frames),
         and failing those frames sent good tracking into recovery. A leg lost onto the trunk
         or the other leg fits loosely everywhere: thigh/shank/foot RMS ~9-12 mm against
@@ -258,6 +260,9 @@ class Tracker:
         few = n < self.config.min_segment_inliers
         few[-1] &= foot_seen
         if np.any(few):
+            return False
+        unread = np.asarray(s.segment_unread, float)[1:3]
+        if np.any(unread > self.config.max_limb_unread_fraction):  # NaN: not tested
             return False
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = self.config.max_segment_rmse_m
