@@ -68,6 +68,22 @@ def test_noise_free_sequence_recovers_known_poses(leg):
     assert np.all(cov[:, 1:] > 0.9) and np.all(cov[:, 1:] <= 1.0)
 
 
+def test_coarse_to_fine_iterations_reach_the_same_poses(leg):
+    """coarse_data_points: the first iterations on a subsample, the last on every point;
+    fewer closest-point evaluations for (within noise) the same fit."""
+    model, dense = leg
+    times = np.arange(8) / 30
+    fine, truth = track(model, dense, times, noise_m=0.002, seed=2)
+    coarse, _ = track(model, dense, times, noise_m=0.002, seed=2,
+                      config=TrackConfig(coarse_data_points=500))  # fmt: skip
+    assert all(f.status == "tracked" for f in coarse)
+    err = joint_errors_deg(coarse, truth)
+    assert np.sqrt(np.mean(err**2, axis=0)).max() <= 1.0
+    qc, qf = (np.array([f.q[6:] for f in fits]) for fits in (coarse, fine))
+    gap = np.degrees(np.abs(qc - qf))
+    assert gap.max() < 0.5
+
+
 def test_kinect_noise_sequence_meets_the_clean_target(leg):
     model, dense = leg
     fits, truth = track(model, dense, np.arange(8) / 30, noise_m=0.002, seed=2)

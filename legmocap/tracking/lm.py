@@ -165,10 +165,17 @@ def solve_lm(
     stats = None
     it = 0
     prev, reversals = None, 0
+    # coarse to fine: the first iterations on every k-th data point (the points are in image
+    # order, so a stride is an even subsample), the last ones on all of them
+    stride = len(frame.points) // config.coarse_data_points if config.coarse_data_points else 1
+    coarse = stride >= 2
     for it in range(1, iters + 1):  # noqa: B007 (reported as iterations)
+        if coarse and it > iters - 2:
+            coarse = False
+        points = frame.points[::stride] if coarse else frame.points
         state = chain_state(model, q)
-        dt = data_to_model(state, index, frame.points, config)
-        stats = fit_stats(dt.distances, dt.segment, len(frame.points), config.inlier_distance_m)
+        dt = data_to_model(state, index, points, config)
+        stats = fit_stats(dt.distances, dt.segment, len(points), config.inlier_distance_m)
         scale = max(dt.weight_sum, 1.0)
         H, g = dt.H.copy(), dt.g.copy()
         Hm, gm, n_checked, rms, cover = model_to_data(state, index, frame, intrinsics, config)
@@ -211,7 +218,9 @@ def solve_lm(
         q = apply_increment(q, delta)
         # converged when the leg's step is small (the left thigh, an aid, may still creep)
         size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:11]).max())
-        if size < config.convergence_step:
+        if coarse and size < config.coarse_convergence_factor * config.convergence_step:
+            coarse, prev, reversals = False, None, 0  # near: on to every point
+        elif size < config.convergence_step and not coarse:
             converged = True
             break
     if stats is None:
