@@ -123,3 +123,22 @@ def test_fit_quality_figure_draws_each_segments_coverage():
     assert labels[:1] == ["all segments"] and set(SEGMENT_COLOURS) <= set(labels)
     plain = plot_fit_quality(t, np.full(10, 0.003), np.full(10, 0.85), ["tracked"] * 10)
     assert [line.get_label() for line in plain.axes[1].get_lines()] == ["inliers"]
+
+
+def test_report_counts_frames_without_the_ankle(tmp_path: Path) -> None:
+    import dataclasses
+
+    from legmocap.formats.result_file import read_result, write_result
+    from legmocap.pipeline.report import make_report
+
+    compare_cli = _compare_cli()
+    t, ang = compare_cli.movement(40)
+    res = compare_cli.write_result(tmp_path / "r.h5", {"a": (t, ang)}, session="/none/s.h5")
+    result = read_result(res)
+    trial = result.trials["a"]
+    seen = np.ones((40, 4), bool)
+    seen[np.flatnonzero(trial.tracked)[10:13], 3] = False
+    trial = dataclasses.replace(trial, segment_observed=seen)
+    write_result(res, dataclasses.replace(result, trials={"a": trial}))
+    page = make_report(res, tmp_path / "page.html").read_text()
+    assert "the ankle not measured in 3" in page

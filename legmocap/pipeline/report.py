@@ -204,8 +204,14 @@ def _trial_sections(
         deg = {a: np.degrees(np.asarray(tr.angles_rad, float)[:, i]) for i, a in enumerate(ANGLES)}
         parts: list[Section] = []
         n_tracked = int(np.sum(tr.tracked))
+        n_no_ankle = int(np.sum(tr.tracked & ~tr.measured))
+        no_ankle = (
+            f" (the ankle not measured in {n_no_ankle}: the sensor did not see the foot)"
+            if n_no_ankle
+            else ""
+        )
         summary = (
-            f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised, "
+            f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised{no_ankle}, "
             f"{float(tr.times_s[-1] - tr.times_s[0]) if len(tr.times_s) else 0:.2f} s.</p>"
         )
         # ---- angles
