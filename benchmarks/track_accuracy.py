@@ -400,8 +400,8 @@ def main(argv: list[str] | None = None) -> int:
                          overrides={eff: True}, cache=args.cache)  # fmt: skip
             s = angle_stats(r)
             print(f"  {eff:<22}" + "".join(f"{v:+7.2f}" for v in s[:, 0] - b[:, 0])
-                  + f"  {r.landmark_rmse_mm:6.1f} mm "
-                  f"{100 * r.tracked_fraction:5.1f} %")  # fmt: skip
+                  + f"  {r.landmark_rmse_mm:6.1f} mm {100 * r.tracked_fraction:5.1f} % "
+                  f"(ankle {100 * r.ankle_fraction:5.1f} %)")  # fmt: skip
     print("\nsummary: " + ", ".join(f"{n} {'ok' if ok else 'MISSED'}" for n, ok in summary))
     return 0
 
