@@ -20,10 +20,10 @@ file                                   content
 
 Frames that were not tracked, and tracked frames whose foot the sensor did not see (no
 ankle angle: ``TrialResult.measured``), are left out of every table, never written as NaN
-and never interpolated. In the TRC, ``Frame#`` keeps the original frame numbers, so the gaps show;
-``[export] trc_untracked = "empty"`` keeps those rows with empty cells instead (OpenSim
-reads them as missing markers, but its IK fails on a frame without any marker). The
-whole export is staged in a temporary folder and moved into place only when complete.
+and never interpolated. In the TRC, ``Frame#`` keeps the original frame numbers, so the
+gaps show; ``[export] trc_untracked = "empty"`` keeps those rows with empty cells instead
+(OpenSim reads them as missing markers, but its IK fails on a frame without any marker).
+The whole export is staged in a temporary folder and moved into place only when complete.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Motion artifacts: pixels among many without a reading are treated as no reading.
 
 A Kinect v2 depth frame is decoded from phase images taken one after the other
-(Sarbolandi et al. 2015, Sec. 4.6). Where the scene moves fast (a kicking foot, a swinging
+(Sarbolandi et al. 2015). Where the scene moves fast (a kicking foot, a swinging
 shank) the sub-exposures see different surfaces: the decoder rejects many of those pixels
 (no reading) and turns the rest into mixed depths between the limb and what is behind it.
 The mixed depths pass background subtraction in coherent bands that outlier removal keeps,

@@ -207,7 +207,7 @@ def model_to_data(
     frame: FrameData,
     intrinsics: CameraIntrinsics,
     config: TrackConfig,
-) -> tuple[np.ndarray, np.ndarray, int, float, tuple[int, int]]:
+) -> tuple[np.ndarray, np.ndarray, int, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Normal equations of the free-space and silhouette rows (unit weights per row; the
     caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested, unread)):
     n_checked model points faced the camera; rms_m is the RMS violation over them; of the

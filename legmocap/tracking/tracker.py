@@ -9,14 +9,18 @@
 * a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
   ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
   inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
-  tracked frames plus 1 mm: a smeared swing fitted loosely), whose pelvis moved faster than
-  ``max_pelvis_speed_m_s`` or points down has collapsed: it is searched again, by the
-  articulated grid search around the prediction (``chain_search.py``), then perturbations
-  of the last good pose, then the global registration (at once after
+  tracked frames plus 1 mm: a smeared swing fitted loosely), whose thigh or shank lies
+  mostly on pixels without a reading (``max_limb_unread_fraction``), whose pelvis moved
+  faster than ``max_pelvis_speed_m_s`` or points down has collapsed: it is searched again,
+  by the articulated grid search around the prediction (``chain_search.py``), then
+  perturbations of the last good pose, then the global registration (at once after
   ``reinit_after_failures`` consecutive failures); a recovered fit must also be about as
   tight as the trial's recent good frames, and one of the global registration must give
   the pelvis ``min_segment_inliers``;
   a frame that still fails is marked ``failed`` with q NaN, never kept;
+* a foot the depth image did not see (``max_foot_unread_fraction``: blurred by a fast
+  swing) fails nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
+  its ankle was not measured;
 * an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
 """
 
@@ -73,7 +77,8 @@ class FrameFit:
     rmse_m, inlier_ratio : data-to-model fit; segment_rmse_m : (4,); segment_inliers : (4,)
     int; time_s : the frame's time; segment_coverage : (4,) each segment's model-side
     coverage (NaN: too few of its points could be tested); segment_observed : (4,) bool,
-    False for a foot the depth image could not see (then the ankle is not measured).
+    False for a segment the depth image did not see (``Tracker._observed``: the pelvis often
+    in a lateral view; a foot blurred by a fast swing, whose ankle is then not measured).
     """
 
     q: np.ndarray
@@ -246,9 +251,9 @@ class Tracker:
         hip rotation 58 deg off for 14 frames), and so does one with more than
         ``max_limb_unread_fraction`` of its model points on pixels without a reading
         (realistic kick: a shank 91 % unread, fitted 9 deg off, landmarks 53 mm). The pelvis
-        is exempt from the count: a lateral view sees 0-25 of its points
-        even when the fit is right (realistic flex90 and gait: 0-9 inliers on good frames),
-        and failing those frames sent good tracking into recovery. A leg lost onto the trunk
+        is exempt from the count: a lateral view sees 0-25 of its points even when the fit
+        is right (realistic flex90 and gait: 0-9 inliers on good frames), and failing those
+        frames sent good tracking into recovery. A leg lost onto the trunk
         or the other leg fits loosely everywhere: thigh/shank/foot RMS ~9-12 mm against
         2-7.5 mm when right (realistic kick, flex90, gait), hence ``max_segment_rmse_m``
         on the leg segments (the pelvis's few points are noisier: 8 mm on good gait frames).
