@@ -352,7 +352,7 @@ class TrackConfig:
         ge=0,
     )
     max_foot_unread_fraction: float = _opt(
-        0.5,
+        0.4,
         "the ankle is not measured in a frame where more of the foot's camera-facing model "
         "points than this project onto pixels without a reading (a foot blurred by a fast "
         "swing: the fit of what is left of it turns the foot)",

@@ -280,8 +280,8 @@ class Tracker:
     def _foot_seen(self, s: FitStats) -> bool:
         """Whether the depth image saw the foot: it could test MIN_TESTED of its model points
         and at most ``max_foot_unread_fraction`` of them project onto pixels without a
-        reading (realistic gait at 15 Hz: ankle errors 5-13 deg on the frames above 0.5,
-        at most 4 deg below)."""
+        reading (realistic gait at 15 Hz, four seeds: the ankle 5-38 deg off on frames above
+        0.4; below, the medium body's within 4 deg; docs/tracking.md)."""
         unread = float(np.asarray(s.segment_unread, float)[3])
         return not (bool(s.segment_unobserved[3]) or unread > self.config.max_foot_unread_fraction)
 
