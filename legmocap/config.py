@@ -378,6 +378,13 @@ class TrackConfig:
         "good frame",
         gt=0,
     )
+    max_hip_rotation_speed_deg_s: float = _opt(
+        400.0,
+        "a frame fails when its hip internal/external rotation changed faster than this "
+        "(plus 10 deg) since the last good frame (the thigh's near-circular section lets a "
+        "fit turn it)",
+        gt=0,
+    )
 
 
 @dataclass(frozen=True)

@@ -125,10 +125,11 @@ def test_deliberately_wrong_first_pose(leg):
 
 
 def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
-    """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s, a leg
-    segment without data or fitting loosely fail; a pelvis without data passes while
-    tracking (lateral views) but not for a fit of the global registration (pelvis_count);
-    a recovered fit (strict) must be about as tight as the recent good frames."""
+    """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s, a hip
+    rotation faster than max_hip_rotation_speed_deg_s, a leg segment without data or
+    fitting loosely fail; a pelvis without data passes while tracking (lateral views) but
+    not for a fit of the global registration (pelvis_count); a recovered fit (strict) must
+    be about as tight as the recent good frames."""
     from legmocap.tracking.lm import FitStats, SolveResult
 
     model, _ = leg
@@ -145,6 +146,12 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     jumped = q.copy()
     jumped[0] += 0.19  # 5.7 m/s: the realistic kick's wrong re-initialisation
     assert not tracker._ok(fit(jumped))
+    # the thigh turned about its axis faster than max_hip_rotation_speed_deg_s (+ 10 deg)
+    turned = q.copy()
+    turned[8] += np.radians(10.0 + 400.0 / 30 + 2.0)
+    assert not tracker._ok(fit(turned))
+    turned[8] -= np.radians(4.0)
+    assert tracker._ok(fit(turned))
     assert not tracker._ok(fit(q, inliers=(20, 400, 300, 0)))
     assert not tracker._ok(fit(q, rmse_mm=(3, 10, 3, 3)))
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))

@@ -11,7 +11,8 @@
   inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
   tracked frames plus 1 mm: a smeared swing fitted loosely), whose thigh or shank lies
   mostly on pixels without a reading (``max_limb_unread_fraction``), whose pelvis moved
-  faster than ``max_pelvis_speed_m_s`` or points down has collapsed: it is searched again,
+  faster than ``max_pelvis_speed_m_s`` (the hip rotation than
+  ``max_hip_rotation_speed_deg_s``) or points down has collapsed: it is searched again,
   by the articulated grid search around the prediction (``chain_search.py``), then
   perturbations of the last good pose, then the global registration (at once after
   ``reinit_after_failures`` consecutive failures); a recovered fit must also be about as
@@ -54,6 +55,8 @@ MIN_POINTS = 50
 MAX_PREDICTION_GAP_S = 0.25
 #: pelvis displacement allowed on top of max_pelvis_speed_m_s x the time since the last good
 PELVIS_SLACK_M = 0.05
+#: hip rotation change allowed on top of max_hip_rotation_speed_deg_s x the time since
+HIP_ROTATION_SLACK_DEG = 10.0
 #: a recovered fit must be as tight as the recent good frames (their median over the last
 #: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
 #: coverage >= theirs - COVERAGE_DROP
@@ -289,13 +292,17 @@ class Tracker:
         """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
         PELVIS_SLACK_M) since the last good frame: the global search of recovery can put
         the leg model on the other leg with a tight fit (realistic kick: 5.6 m/s; good
-        frames <= 0.7 m/s)."""
+        frames <= 0.7 m/s); or when the hip rotation turned faster than
+        ``max_hip_rotation_speed_deg_s`` (plus HIP_ROTATION_SLACK_DEG): the thigh's nearly
+        circular section lets a recovered fit turn it (realistic gait, small body, seed 2:
+        56 deg in one frame; the simulated movements turn it at 124 deg/s at most)."""
         if not self._good or not np.all(np.isfinite(q)):
             return True
         t1, q1 = self._good[-1]
         gap = max(self._now - t1, 0.0)
         allowed = PELVIS_SLACK_M + self.config.max_pelvis_speed_m_s * gap
-        return float(np.linalg.norm(q[:3] - q1[:3])) <= allowed
+        turn = np.radians(HIP_ROTATION_SLACK_DEG + self.config.max_hip_rotation_speed_deg_s * gap)
+        return bool(float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and abs(q[8] - q1[8]) <= turn)
 
     def _upright(self, q: np.ndarray) -> bool:
         """False when the floor is known and the pelvis Y (superior) axis points down: a
