@@ -36,7 +36,7 @@ from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import rotvec_to_matrix
-from legmocap.models.articulated import N_COORDINATES, ArticulatedModel
+from legmocap.models.articulated import COORDINATE_NAMES, N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import model_index
@@ -55,8 +55,10 @@ MIN_POINTS = 50
 MAX_PREDICTION_GAP_S = 0.25
 #: pelvis displacement allowed on top of max_pelvis_speed_m_s x the time since the last good
 PELVIS_SLACK_M = 0.05
-#: hip rotation change allowed on top of max_hip_rotation_speed_deg_s x the time since
+#: hip rotation change (deg) allowed on top of max_hip_rotation_speed_deg_s x the time since
+#: the last good frame, and the coordinate it is checked on
 HIP_ROTATION_SLACK_DEG = 10.0
+HIP_ROTATION = COORDINATE_NAMES.index("hip_internal_rotation")
 #: a recovered fit must be as tight as the recent good frames (their median over the last
 #: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
 #: coverage >= theirs - COVERAGE_DROP
@@ -302,7 +304,8 @@ class Tracker:
         gap = max(self._now - t1, 0.0)
         allowed = PELVIS_SLACK_M + self.config.max_pelvis_speed_m_s * gap
         turn = np.radians(HIP_ROTATION_SLACK_DEG + self.config.max_hip_rotation_speed_deg_s * gap)
-        return bool(float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and abs(q[8] - q1[8]) <= turn)
+        turned = abs(q[HIP_ROTATION] - q1[HIP_ROTATION])
+        return bool(float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and turned <= turn)
 
     def _upright(self, q: np.ndarray) -> bool:
         """False when the floor is known and the pelvis Y (superior) axis points down: a
