@@ -207,11 +207,8 @@ class TrackConfig:
     coarse_data_points: int = _opt(
         0,
         "the solver's first iterations use about this many of the data points, until the "
-        "update is below coarse_convergence_factor x convergence_step (0: every point always)",
+        "update is below 3 x convergence_step (0: every point always)",
         ge=0,
-    )
-    coarse_convergence_factor: float = _opt(
-        3.0, "when the coarse iterations hand over to the fine ones", ge=1
     )
     max_correspondence_m: float = _opt(0.05, "farthest closest point that counts", gt=0)
     robust_kernel: str = _opt(

@@ -31,6 +31,9 @@ __all__ = ["FitStats", "SolveResult", "fit_stats", "solve_lm", "with_coverage"]
 
 #: consecutive steps undoing the previous one that stop a fit (a two-state cycle)
 CYCLE_REVERSALS = 2
+#: the coarse iterations (``coarse_data_points``) hand over to every point once the update
+#: is below this many convergence steps
+COARSE_HANDOVER = 3.0
 #: bound of one step: 5 cm of translation, 0.2 rad of rotation
 _STEP_LIMIT = np.array([0.05] * 3 + [0.2] * 11)
 
@@ -218,7 +221,7 @@ def solve_lm(
         q = apply_increment(q, delta)
         # converged when the leg's step is small (the left thigh, an aid, may still creep)
         size = max(np.abs(delta[:3]).max(), 0.1 * np.abs(delta[3:11]).max())
-        if coarse and size < config.coarse_convergence_factor * config.convergence_step:
+        if coarse and size < COARSE_HANDOVER * config.convergence_step:
             coarse, prev, reversals = False, None, 0  # near: on to every point
         elif size < config.convergence_step and not coarse:
             converged = True
