@@ -32,8 +32,8 @@ import time
 import numpy as np
 
 from legmocap.config import ModelConfig, PreprocessConfig, TrackConfig
-from legmocap.geometry.rotations import kabsch
-from legmocap.kinematics.angles import angles_from_landmarks
+from legmocap.geometry.rotations import kabsch, matrix_to_rotvec
+from legmocap.kinematics.angles import angles_from_landmarks, segment_frames
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import COORDINATE_NAMES, forward_kinematics, marker_positions
@@ -62,6 +62,8 @@ TARGETS = {"clean_rms": 1.0, "real_sd": 2.0, "real_rms": 3.0, "lm_mm": 10.0, "tr
 #: the shared sample's rate), twice the motion between frames
 LEVEL_FPS = {"clean": 30.0, "realistic": 15.0}
 
+#: the anatomical frame (``kinematics.angles.segment_frames``) of each model segment
+SEGMENT_FRAMES = ("pelvis", "thigh", "shank", "foot")
 #: the ankle's coordinate (not measured where the foot was not seen)
 ANKLE = COORDINATE_NAMES.index("ankle_dorsiflexion")
 
@@ -84,6 +86,9 @@ class CaseResult:
     n_scored: int = 0
     #: scored frames tracked with the ankle measured (the foot seen: FrameFit.segment_observed)
     ankle_fraction: float = 1.0
+    #: (tracked frames, 4, 3) the tracker's own orientation error of each segment, deg
+    #: (:func:`segment_errors`; NaN: not available, or the foot not seen)
+    segment_error_deg: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -183,6 +188,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     truth_lm = truth.landmark_dict
     foot_missing = np.zeros(T, bool)
     foot_names = set(model.segments[3].landmarks_m)
+    seg_err = []
     for i, cloud in case.clouds:
         t0 = time.process_time()  # CPU time of this process: the machine may be shared
         fit = tracker.step(cloud)
@@ -206,6 +212,9 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
             common = [n for n in common if n not in foot_names]
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
+        seg_err.append(segment_errors(case, fit.q, i))
+        if foot_missing[i]:
+            seg_err[-1][3] = np.nan
         if np.sqrt(np.mean(lm_err[-1] ** 2)) * 1e3 > WRONG_MM:
             wrong += 1
     diff = est - truth.angles_deg
@@ -235,7 +244,35 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         statuses=statuses,
         wrong_tracked=wrong,
         n_scored=scored,
+        segment_error_deg=np.array(seg_err) if seg_err else None,
     )
+
+
+def segment_errors(case: SimulatedCase, q: np.ndarray, i: int) -> np.ndarray:
+    """(4, 3) the tracker's own orientation error (deg) of each segment in frame i: the
+    rotation between the tracked motion of the segment since the scan pose and its true
+    motion (Kabsch of its true landmarks, scan -> frame), as a rotation vector about the
+    segment's anatomical axes at the scan pose (X anterior, Y superior, Z lateral). The
+    landmark placement error, which the angles carry (:func:`placement_floor`), is not in
+    it: it says what the fit itself got wrong (pelvis list, tilt and yaw; the thigh's
+    rotation about its long axis). NaN where the truth lacks the scan's landmarks."""
+    model, tl, ts = case.model, case.truth.landmark_dict, case.scan_landmarks_m
+    out = np.full((4, 3), np.nan)
+    if ts is None:
+        return out
+    P0 = forward_kinematics(model, model.q_scan)
+    P = forward_kinematics(model, q)
+    names, pos = marker_positions(model, P0)
+    frames = segment_frames(dict(zip(names, pos, strict=False)))
+    for k, seg in enumerate(model.segments):
+        common = [n for n in seg.landmarks_m if n in tl and n in ts]
+        if len(common) < 3:
+            continue
+        T = kabsch(np.stack([ts[n] for n in common]), np.stack([tl[n][i] for n in common]))
+        moved = P[k][:3, :3] @ P0[k][:3, :3].T  # the tracked rotation since the scan pose
+        err = matrix_to_rotvec(T[:3, :3].T @ moved)
+        out[k] = np.degrees(frames[SEGMENT_FRAMES[k]].T @ err)
+    return out
 
 
 def run_case(motion: str, size: str, level: str, *, solver: str = "lm",
@@ -334,6 +371,11 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
               f"tracking {r.ms_per_frame:.1f} CPU ms/frame, "
               f"{r.statuses}, tracked but wrong (> {WRONG_MM:.0f} mm) {r.wrong_tracked} "
               f"of {r.n_scored}")  # fmt: skip
+    if not filtered and r.segment_error_deg is not None:
+        rms = np.sqrt(np.nanmean(r.segment_error_deg**2, axis=0))
+        print("  the fit's own segment orientation error (placement removed), RMS deg about "
+              "X, Y, Z: " + " | ".join(f"{name} " + " ".join(f"{v:.1f}" for v in rms[k])
+                                      for k, name in enumerate(SEGMENT_FRAMES)))  # fmt: skip
     kind = "filtered (2 Hz Butterworth, as exported)" if filtered else "raw per-frame"
     print(f"  {kind}\n  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")
     for k, name in enumerate(ANGLES):
