@@ -242,11 +242,15 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
 def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit):
     """A shank the depth image barely sees (a few of its pixels read, more than
     ``max_limb_unread_fraction`` of its model points on pixels without a reading) is not
-    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept)."""
+    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept), at
+    once: no wider search (recovery) runs on it."""
     model, dense = leg
     rng = np.random.default_rng(7)
     cfg = TrackConfig(max_limb_unread_fraction=limit)
     tracker = Tracker(model, cfg, INTRINSICS, floor_plane=FLOOR)
+    searched = []  # frames the wider search (recovery) ran on
+    recover = tracker._recover
+    tracker._recover = lambda *a: (searched.append(tracker._now), recover(*a))[1]
     out = []
     for i in range(10):
         t = i / 30
@@ -260,6 +264,7 @@ def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit):
     blurred = [s for k, s, _ in out if k == "blur"]
     if limit < 1:
         assert blurred == ["failed", "failed"], out
+        assert searched == [], searched  # no wider search can make the image show the shank
     else:  # the shank's few points keep it tracked (and the foot not seen)
         assert "failed" not in blurred, out
     assert_tracked_again(out, 4)

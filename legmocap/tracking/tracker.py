@@ -18,7 +18,9 @@
   ``reinit_after_failures`` consecutive failures); a recovered fit must also be about as
   tight as the trial's recent good frames, and one of the global registration must give
   the pelvis ``min_segment_inliers``;
-  a frame that still fails is marked ``failed`` with q NaN, never kept;
+  a frame that still fails is marked ``failed`` with q NaN, never kept; a first fit that
+  failed with its thigh or shank on pixels without a reading fails the frame at once (the
+  limb is smeared in this image: no other pose makes it show, a search only costs seconds);
 * a foot the depth image did not see (``max_foot_unread_fraction``: blurred by a fast
   swing) fails nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
   its ankle was not measured;
@@ -271,8 +273,7 @@ class Tracker:
         few[-1] &= foot_seen
         if np.any(few):
             return False
-        unread = np.asarray(s.segment_unread, float)[1:3]
-        if np.any(unread > self.config.max_limb_unread_fraction):  # NaN: not tested
+        if self._limb_unread(s):
             return False
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = self.config.max_segment_rmse_m
@@ -281,6 +282,12 @@ class Tracker:
         checked = n >= max(self.config.min_segment_inliers, 1)
         checked[-1] &= foot_seen
         return bool(np.all(rms[checked] <= limit))
+
+    def _limb_unread(self, s: FitStats) -> bool:
+        """Whether more of the thigh's or the shank's camera-facing model points than
+        ``max_limb_unread_fraction`` project onto pixels without a reading (NaN: not tested)."""
+        unread = np.asarray(s.segment_unread, float)[1:3]
+        return bool(np.any(unread > self.config.max_limb_unread_fraction))
 
     def _foot_seen(self, s: FitStats) -> bool:
         """Whether the depth image saw the foot: it could test MIN_TESTED of its model points
@@ -356,6 +363,11 @@ class Tracker:
         else:
             q_pred, use_prior = self.predict(time_s)
             res = self._solve(frame, q_pred, q_pred if use_prior else None)
+            if not self._ok(res) and self._limb_unread(res.stats):
+                # the fit sits on the limb's smear: no other pose of the leg makes this
+                # image show it, so the wider search could only find a wrong fit
+                self._failures += 1
+                return self._fit(res, "failed", time_s, keep_q=False)
             if not self._ok(res):
                 status = "reinitialised"
                 res, from_global = self._recover(frame, q_pred)
