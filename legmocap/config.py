@@ -375,6 +375,12 @@ class TrackConfig:
         "good frame",
         gt=0,
     )
+    max_pelvis_turn_speed_deg_s: float = _opt(
+        200.0,
+        "a frame fails when its pelvis turned faster than this (plus 5 deg) since the last "
+        "good frame (0: no check; walking peaks near 55 deg/s)",
+        ge=0,
+    )
     max_hip_rotation_speed_deg_s: float = _opt(
         400.0,
         "a frame fails when its hip internal/external rotation changed faster than this "

@@ -15,6 +15,7 @@ from _tracking_fixtures import (
 )
 from scipy.ndimage import binary_dilation
 
+import legmocap.tracking.tracker as tracker_module
 from legmocap.config import TrackConfig
 from legmocap.geometry.rotations import transform_points
 from legmocap.models.articulated import forward_kinematics
@@ -125,8 +126,9 @@ def test_deliberately_wrong_first_pose(leg):
 
 
 def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
-    """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s, a hip
-    rotation faster than max_hip_rotation_speed_deg_s, a leg segment without data or
+    """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s or turning
+    faster than max_pelvis_turn_speed_deg_s, a hip rotation faster than
+    max_hip_rotation_speed_deg_s, a leg segment without data or
     fitting loosely fail; a pelvis without data passes while tracking (lateral views) but
     not for a fit of the global registration (pelvis_count); a recovered fit (strict) must
     be about as tight as the recent good frames."""
@@ -152,6 +154,15 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     assert not tracker._ok(fit(turned))
     turned[8] -= np.radians(4.0)
     assert tracker._ok(fit(turned))
+    # the pelvis turned faster than max_pelvis_turn_speed_deg_s (+ 5 deg), about any axis
+    from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
+
+    for axis in np.eye(3):
+        for deg, ok in ((5.0 + 200.0 / 30 - 1.0, True), (5.0 + 200.0 / 30 + 1.0, False)):
+            tilted = q.copy()
+            R = rotvec_to_matrix(q[3:6]) @ rotvec_to_matrix(np.radians(deg) * axis)
+            tilted[3:6] = matrix_to_rotvec(R)
+            assert tracker._ok(fit(tilted)) == ok, (axis, deg)
     assert not tracker._ok(fit(q, inliers=(20, 400, 300, 0)))
     assert not tracker._ok(fit(q, rmse_mm=(3, 10, 3, 3)))
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))
@@ -239,18 +250,23 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
 
 
 @pytest.mark.parametrize("limit", [0.75, 1.0])
-def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit):
+def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit, monkeypatch):
     """A shank the depth image barely sees (a few of its pixels read, more than
     ``max_limb_unread_fraction`` of its model points on pixels without a reading) is not
-    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept), at
-    once: no wider search (recovery) runs on it."""
+    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept), and
+    recovery does not run the global registration on it (seconds, and no other pose of
+    the leg makes the image show the limb)."""
     model, dense = leg
     rng = np.random.default_rng(7)
     cfg = TrackConfig(max_limb_unread_fraction=limit)
     tracker = Tracker(model, cfg, INTRINSICS, floor_plane=FLOOR)
-    searched = []  # frames the wider search (recovery) ran on
-    recover = tracker._recover
-    tracker._recover = lambda *a: (searched.append(tracker._now), recover(*a))[1]
+    searched = []  # frames the global registration of recovery ran on
+    initialise = tracker_module.initialise
+    monkeypatch.setattr(
+        tracker_module,
+        "initialise",
+        lambda *a, **k: (searched.append(tracker._now), initialise(*a, **k))[1],
+    )
     out = []
     for i in range(10):
         t = i / 30
@@ -264,7 +280,9 @@ def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit):
     blurred = [s for k, s, _ in out if k == "blur"]
     if limit < 1:
         assert blurred == ["failed", "failed"], out
-        assert searched == [], searched  # no wider search can make the image show the shank
+        # (the first frame's is the trial's initialisation) no global search can make the
+        # image show the limb
+        assert searched == [0.0], searched
     else:  # the shank's few points keep it tracked (and the foot not seen)
         assert "failed" not in blurred, out
     assert_tracked_again(out, 4)

@@ -11,16 +11,17 @@
   inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
   tracked frames plus 1 mm: a smeared swing fitted loosely), whose thigh or shank lies
   mostly on pixels without a reading (``max_limb_unread_fraction``), whose pelvis moved
-  faster than ``max_pelvis_speed_m_s`` (the hip rotation than
-  ``max_hip_rotation_speed_deg_s``) or points down has collapsed: it is searched again,
+  faster than ``max_pelvis_speed_m_s`` (turned faster than ``max_pelvis_turn_speed_deg_s``;
+  the hip rotation than ``max_hip_rotation_speed_deg_s``) or points down has collapsed: it
+  is searched again,
   by the articulated grid search around the prediction (``chain_search.py``), then
   perturbations of the last good pose, then the global registration (at once after
   ``reinit_after_failures`` consecutive failures); a recovered fit must also be about as
   tight as the trial's recent good frames, and one of the global registration must give
   the pelvis ``min_segment_inliers``;
-  a frame that still fails is marked ``failed`` with q NaN, never kept; a first fit that
-  failed with its thigh or shank on pixels without a reading fails the frame at once (the
-  limb is smeared in this image: no other pose makes it show, a search only costs seconds);
+  a frame that still fails is marked ``failed`` with q NaN, never kept; after a first fit
+  that failed with its thigh or shank on pixels without a reading (a smeared limb) the
+  global registration is not tried (seconds; no pose far from the prediction shows it);
 * a foot the depth image did not see (``max_foot_unread_fraction``: blurred by a fast
   swing) fails nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
   its ankle was not measured;
@@ -37,7 +38,7 @@ import numpy as np
 from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.camera import CameraIntrinsics
-from legmocap.geometry.rotations import rotvec_to_matrix
+from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 from legmocap.models.articulated import COORDINATE_NAMES, N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
@@ -61,6 +62,9 @@ PELVIS_SLACK_M = 0.05
 #: the last good frame, and the coordinate it is checked on
 HIP_ROTATION_SLACK_DEG = 10.0
 HIP_ROTATION = COORDINATE_NAMES.index("hip_internal_rotation")
+#: pelvis turn (deg) allowed on top of max_pelvis_turn_speed_deg_s x the time since the last
+#: good frame
+PELVIS_TURN_SLACK_DEG = 5.0
 #: a recovered fit must be as tight as the recent good frames (their median over the last
 #: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
 #: coverage >= theirs - COVERAGE_DROP
@@ -301,10 +305,13 @@ class Tracker:
         """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
         PELVIS_SLACK_M) since the last good frame: the global search of recovery can put
         the leg model on the other leg with a tight fit (realistic kick: 5.6 m/s; good
-        frames <= 0.7 m/s); or when the hip rotation turned faster than
-        ``max_hip_rotation_speed_deg_s`` (plus HIP_ROTATION_SLACK_DEG): the thigh's nearly
-        circular section lets a recovered fit turn it (realistic gait, small body, seed 2:
-        56 deg in one frame; the simulated movements turn it at 124 deg/s at most)."""
+        frames <= 0.7 m/s); or turned faster than ``max_pelvis_turn_speed_deg_s`` (plus
+        PELVIS_TURN_SLACK_DEG; an unseen pelvis turned 23 deg in a recovered fit: realistic
+        gait, small body, seed 2, with the knee axis moved 1.7 deg); or when the hip
+        rotation turned faster than ``max_hip_rotation_speed_deg_s`` (plus
+        HIP_ROTATION_SLACK_DEG): the thigh's nearly circular section lets a recovered fit
+        turn it (realistic gait, small body, seed 2: 56 deg in one frame; the simulated
+        movements turn it at 124 deg/s at most)."""
         if not self._good or not np.all(np.isfinite(q)):
             return True
         t1, q1 = self._good[-1]
@@ -312,7 +319,12 @@ class Tracker:
         allowed = PELVIS_SLACK_M + self.config.max_pelvis_speed_m_s * gap
         turn = np.radians(HIP_ROTATION_SLACK_DEG + self.config.max_hip_rotation_speed_deg_s * gap)
         turned = abs(q[HIP_ROTATION] - q1[HIP_ROTATION])
-        return bool(float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and turned <= turn)
+        ok = float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and turned <= turn
+        if ok and self.config.max_pelvis_turn_speed_deg_s > 0:
+            limit = PELVIS_TURN_SLACK_DEG + self.config.max_pelvis_turn_speed_deg_s * gap
+            R = rotvec_to_matrix(q1[3:6]).T @ rotvec_to_matrix(q[3:6])
+            ok = float(np.degrees(np.linalg.norm(matrix_to_rotvec(R)))) <= limit
+        return bool(ok)
 
     def _upright(self, q: np.ndarray) -> bool:
         """False when the floor is known and the pelvis Y (superior) axis points down: a
@@ -363,14 +375,12 @@ class Tracker:
         else:
             q_pred, use_prior = self.predict(time_s)
             res = self._solve(frame, q_pred, q_pred if use_prior else None)
-            if not self._ok(res) and self._limb_unread(res.stats):
-                # the fit sits on the limb's smear: no other pose of the leg makes this
-                # image show it, so the wider search could only find a wrong fit
-                self._failures += 1
-                return self._fit(res, "failed", time_s, keep_q=False)
             if not self._ok(res):
                 status = "reinitialised"
-                res, from_global = self._recover(frame, q_pred)
+                # a fit on a limb's smear: the search near the prediction may find the
+                # limb's pose that shows, the global registration (seconds) would not
+                smeared = self._limb_unread(res.stats)
+                res, from_global = self._recover(frame, q_pred, res if smeared else None)
         if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
             self._failures += 1
             log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
@@ -400,10 +410,12 @@ class Tracker:
             self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
         return self._fit(res, status, time_s, keep_q=True)
 
-    def _recover(self, frame, q_pred) -> tuple[SolveResult, bool]:
+    def _recover(self, frame, q_pred, smeared: SolveResult | None = None
+                 ) -> tuple[SolveResult, bool]:  # fmt: skip
         """The wider search of a failed frame: the articulated grid search around the
         prediction (``chain_search.py``: a fast swing), then perturbations of the last good
-        pose, then the global registration (always after ``reinit_after_failures``).
+        pose, then the global registration (always after ``reinit_after_failures``), except
+        after a first fit ``smeared`` on a limb's smear, which is returned instead.
         Returns the best fit and whether it came from the global registration."""
         cfg = self.config
         iters = max(cfg.max_iterations, 20)
@@ -428,6 +440,8 @@ class Tracker:
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
                 return best_of(good), False
+        if smeared is not None:
+            return smeared, False
         res = initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up)
         return res, True
 
