@@ -138,7 +138,9 @@ def test_report_counts_frames_without_the_ankle(tmp_path: Path) -> None:
     trial = result.trials["a"]
     seen = np.ones((40, 4), bool)
     seen[np.flatnonzero(trial.tracked)[10:13], 3] = False
+    seen[np.flatnonzero(trial.tracked)[20:25], 0] = False
     trial = dataclasses.replace(trial, segment_observed=seen)
     write_result(res, dataclasses.replace(result, trials={"a": trial}))
     page = make_report(res, tmp_path / "page.html").read_text()
     assert "the ankle not measured in 3" in page
+    assert "the pelvis not seen in 5" in page

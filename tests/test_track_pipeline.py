@@ -51,7 +51,8 @@ class StandInTracker:
         self.q[9] = 0.8 * self.q[9] + 0.2 * (centre[0] * 3) + 0.01 * self.rng.normal()
         self.q[6] = 0.3 * np.sin(self.steps / 5)
         failed = self.steps % 7 == 0
-        seen = np.array([True, True, True, self.steps % 9 != 0])  # every 9th: foot not seen
+        # every 9th: foot not seen; every 4th: pelvis not seen
+        seen = np.array([self.steps % 4 != 0, True, True, self.steps % 9 != 0])
         return FrameFit(
             q=np.full(11, np.nan) if failed else self.q.copy(),
             status="failed" if failed else "tracked",
@@ -174,6 +175,11 @@ def test_result_content(files, reference) -> None:
     assert set(by_name) == {"walk", "kick", "tiny"}
     assert by_name["walk"].failed == 6 and by_name["walk"].no_data == 2
     assert by_name["walk"].no_ankle == 4
+    # a tracked frame whose pelvis was not seen keeps its angles and is counted
+    hidden = walk.pelvis_unseen
+    assert hidden.sum() > 0 and by_name["walk"].no_pelvis == int(hidden.sum())
+    assert np.array_equal(hidden, walk.tracked & ~walk.segment_observed[:, 0])
+    assert np.isfinite(walk.angles_rad[hidden, :3]).all()
 
 
 class _Stop(Exception):

@@ -107,6 +107,8 @@ def track(
 def _print_summaries(summaries: list) -> None:
     for s in summaries:
         ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
+        if s.no_pelvis:
+            ankle += f" (pelvis not seen in {s.no_pelvis}: its orientation held there)"
         click.echo(
             f"trial {s.name}: {s.n_frames} frames, tracked {s.tracked}, re-initialised "
             f"{s.reinitialised}, failed {s.failed}, no data {s.no_data}{ankle} "

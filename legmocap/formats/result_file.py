@@ -137,6 +137,15 @@ class TrialResult:
         return self.tracked & np.asarray(self.segment_observed, bool)[:, 3]
 
     @property
+    def pelvis_unseen(self) -> np.ndarray:
+        """(T,) bool: tracked with the pelvis not seen (hidden behind the arm or the flexed
+        thigh): its orientation there is the tracker's held prediction, which the hip
+        angles rest on."""
+        if self.segment_observed is None:
+            return np.zeros(len(self.tracked), bool)
+        return self.tracked & ~np.asarray(self.segment_observed, bool)[:, 0]
+
+    @property
     def markers_lab_m(self) -> np.ndarray:
         """(T, M, 3) markers in the lab frame."""
         return transform_points(np.asarray(self.T_lab_camera), self.markers_camera_m)

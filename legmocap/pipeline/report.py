@@ -210,6 +210,12 @@ def _trial_sections(
             if n_no_ankle
             else ""
         )
+        n_no_pelvis = int(np.sum(tr.pelvis_unseen))
+        if n_no_pelvis:
+            no_ankle += (
+                f"; the pelvis not seen in {n_no_pelvis} (hidden: the hip angles there rest "
+                "on its held orientation)"
+            )
         summary = (
             f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised{no_ankle}, "
             f"{float(tr.times_s[-1] - tr.times_s[0]) if len(tr.times_s) else 0:.2f} s.</p>"

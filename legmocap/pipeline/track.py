@@ -85,6 +85,7 @@ class TrialSummary:
     no_data: int
     fps: float  # frames processed per second of wall time (this run)
     no_ankle: int = 0  # tracked frames whose foot was not seen (no ankle angle)
+    no_pelvis: int = 0  # tracked frames whose pelvis was not seen (held orientation)
 
 
 def _utc_now() -> str:
@@ -522,6 +523,7 @@ def track_session(
                         no_data=c["no_data"],
                         fps=(n - start) / run_s if run_s > 0 else float("nan"),
                         no_ankle=int(np.sum(results[name].tracked & ~results[name].measured)),
+                        no_pelvis=int(np.sum(results[name].pelvis_unseen)),
                     )
                 )
         provenance = {
