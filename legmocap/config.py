@@ -381,6 +381,12 @@ class TrackConfig:
         "good frame (0: no check; walking peaks near 55 deg/s)",
         ge=0,
     )
+    max_ankle_speed_deg_s: float = _opt(
+        400.0,
+        "a tracked frame's ankle is not measured when its fit turned the ankle faster than "
+        "this (plus 10 deg) since the last frame whose ankle was measured (0: no check)",
+        ge=0,
+    )
     max_hip_rotation_speed_deg_s: float = _opt(
         400.0,
         "a frame fails when its hip internal/external rotation changed faster than this "

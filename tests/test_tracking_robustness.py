@@ -128,7 +128,8 @@ def test_deliberately_wrong_first_pose(leg):
 def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     """The per-frame checks of Tracker: a pelvis faster than max_pelvis_speed_m_s or turning
     faster than max_pelvis_turn_speed_deg_s, a hip rotation faster than
-    max_hip_rotation_speed_deg_s, a leg segment without data or
+    max_hip_rotation_speed_deg_s (an ankle faster than max_ankle_speed_deg_s leaves the foot
+    unjudged and unmeasured), a leg segment without data or
     fitting loosely fail; a pelvis without data passes while tracking (lateral views) but
     not for a fit of the global registration (pelvis_count); a recovered fit (strict) must
     be about as tight as the recent good frames."""
@@ -163,6 +164,16 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
             R = rotvec_to_matrix(q[3:6]) @ rotvec_to_matrix(np.radians(deg) * axis)
             tilted[3:6] = matrix_to_rotvec(R)
             assert tracker._ok(fit(tilted)) == ok, (axis, deg)
+    # the ankle turned faster than max_ankle_speed_deg_s (+ 10 deg) since the last frame
+    # whose ankle was measured: the frame stays good, its foot is neither judged nor seen
+    tracker._ankle_ref = (0.0, float(q[10]))
+    for deg, seen in ((10.0 + 400.0 / 30 - 1.0, True), (10.0 + 400.0 / 30 + 1.0, False)):
+        flexed = q.copy()
+        flexed[10] += np.radians(deg)
+        loose_foot = fit(flexed, rmse_mm=(3, 3, 3, 12))
+        assert tracker._ok(loose_foot) != seen, deg  # a loose foot fails only when judged
+        assert bool(tracker._observed(loose_foot.stats, flexed)[3]) == seen, deg
+    tracker._ankle_ref = None
     assert not tracker._ok(fit(q, inliers=(20, 400, 300, 0)))
     assert not tracker._ok(fit(q, rmse_mm=(3, 10, 3, 3)))
     assert tracker._ok(fit(q, inliers=(0, 400, 300, 60), rmse_mm=(np.nan, 3, 3, 3)))

@@ -65,6 +65,10 @@ HIP_ROTATION = COORDINATE_NAMES.index("hip_internal_rotation")
 #: pelvis turn (deg) allowed on top of max_pelvis_turn_speed_deg_s x the time since the last
 #: good frame
 PELVIS_TURN_SLACK_DEG = 5.0
+#: ankle change (deg) allowed on top of max_ankle_speed_deg_s x the time since the last
+#: frame whose ankle was measured, and the coordinate
+ANKLE_SLACK_DEG = 10.0
+ANKLE = COORDINATE_NAMES.index("ankle_dorsiflexion")
 #: a recovered fit must be as tight as the recent good frames (their median over the last
 #: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
 #: coverage >= theirs - COVERAGE_DROP
@@ -175,6 +179,8 @@ class Tracker:
         self._failures = 0
         #: the last good fit saw (almost) no pelvis, with the thigh not flexed in front of it
         self._hold_pelvis = False
+        #: (time_s, ankle rad) of the last frame whose ankle was measured
+        self._ankle_ref: tuple[float, float] | None = None
         self._initialised = False
         self._now = 0.0
 
@@ -212,13 +218,14 @@ class Tracker:
             return False
         if strict and not self._like_recent(s):
             return False
-        if not self._segments_like_recent(s):
+        foot_seen = self._foot_seen(s, res.q)
+        if not self._segments_like_recent(s, foot_seen):
             return False
         return bool(
             np.all(np.isfinite(res.q))
             and s.inlier_ratio >= self.config.min_inlier_ratio
             and s.rmse_m <= self.config.max_rmse_m
-            and self._segments_ok(s)
+            and self._segments_ok(s, foot_seen)
             and self._plausible(res.q)
             and self._upright(res.q)
         )
@@ -236,19 +243,20 @@ class Tracker:
             and s.inlier_ratio >= cover - COVERAGE_DROP
         )
 
-    def _segments_like_recent(self, s) -> bool:
+    def _segments_like_recent(self, s, foot_seen: bool) -> bool:
         """Every leg segment with data fits about as tightly as it did on the recent tracked
-        frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M."""
+        frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M
+        (the foot only when ``foot_seen``)."""
         if len(self._recent) < QUALITY_MIN:
             return True
         ref = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent])
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
         checked = np.isfinite(rms) & np.isfinite(limit)
-        checked[-1] &= self._foot_seen(s)  # a foot the image did not see is not judged
+        checked[-1] &= foot_seen  # a foot the image did not see is not judged
         return bool(np.all(rms[checked] <= limit[checked]))
 
-    def _segments_ok(self, s) -> bool:
+    def _segments_ok(self, s, foot_seen: bool) -> bool:
         """Per-segment fit: every leg segment (thigh, shank, foot) has data of its own, and
         no segment with data fits loosely.
 
@@ -272,7 +280,6 @@ class Tracker:
         it is held to ``max_rmse_m`` instead.
         """
         n = np.asarray(s.segment_inliers)[1:]
-        foot_seen = self._foot_seen(s)
         few = n < self.config.min_segment_inliers
         few[-1] &= foot_seen
         if np.any(few):
@@ -293,13 +300,26 @@ class Tracker:
         unread = np.asarray(s.segment_unread, float)[1:3]
         return bool(np.any(unread > self.config.max_limb_unread_fraction))
 
-    def _foot_seen(self, s: FitStats) -> bool:
+    def _foot_seen(self, s: FitStats, q: np.ndarray | None = None) -> bool:
         """Whether the depth image saw the foot: it could test MIN_TESTED of its model points
         and at most ``max_foot_unread_fraction`` of them project onto pixels without a
         reading (realistic gait at 15 Hz, four seeds: the ankle 5-38 deg off on frames above
-        0.4; below, the medium body's within 4 deg; docs/tracking.md)."""
+        0.4; below, the medium body's within 4 deg; docs/tracking.md), and (``q`` given) its
+        fit did not turn the ankle faster than ``max_ankle_speed_deg_s`` (plus
+        ANKLE_SLACK_DEG) since the last frame whose ankle was measured (a foot fitted to a
+        few of its points: realistic rotation, small body, seed 2, 30-50 deg off)."""
         unread = float(np.asarray(s.segment_unread, float)[3])
-        return not (bool(s.segment_unobserved[3]) or unread > self.config.max_foot_unread_fraction)
+        if bool(s.segment_unobserved[3]) or unread > self.config.max_foot_unread_fraction:
+            return False
+        return q is None or self._ankle_plausible(q)
+
+    def _ankle_plausible(self, q: np.ndarray) -> bool:
+        if self._ankle_ref is None or self.config.max_ankle_speed_deg_s <= 0:
+            return True
+        t_ref, a_ref = self._ankle_ref
+        gap = max(self._now - t_ref, 0.0)
+        limit = np.radians(ANKLE_SLACK_DEG + self.config.max_ankle_speed_deg_s * gap)
+        return bool(abs(float(q[ANKLE]) - a_ref) <= limit)
 
     def _plausible(self, q: np.ndarray) -> bool:
         """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
@@ -367,6 +387,7 @@ class Tracker:
         frame = frame_data(cloud, self.config, self._rng, max_points=limit)
         status = "tracked"
         from_global = False
+        q_pred = None
         if not self._good:  # first frame, or nothing good yet: global registration
             initial = None if self._initialised else self.initial_q
             res = initialise(self.model, self.index, frame, self.config, self.intrinsics, initial,
@@ -387,6 +408,15 @@ class Tracker:
                       res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
             return self._fit(res, "failed", time_s, keep_q=False)
         self._failures = 0
+        observed = self._observed(res.stats, res.q)
+        if observed[3]:
+            self._ankle_ref = (time_s, float(res.q[ANKLE]))
+        elif q_pred is not None and self._foot_seen(res.stats) and np.isfinite(q_pred[ANKLE]):
+            # the foot was seen but its fit turned it implausibly: not measured, and the
+            # chain carries the predicted ankle, not the fitted one, into the next frames
+            q_fixed = res.q.copy()
+            q_fixed[ANKLE] = q_pred[ANKLE]
+            res = replace(res, q=q_fixed)
         if self._good:
             res = SolveResult(
                 q=np.concatenate(
@@ -458,10 +488,10 @@ class Tracker:
             segment_inliers=np.asarray(s.segment_inliers, int),
             time_s=time_s,
             segment_coverage=np.asarray(s.segment_coverage, float),
-            segment_observed=self._observed(s) if keep_q else np.zeros(4, bool),
+            segment_observed=self._observed(s, res.q) if keep_q else np.zeros(4, bool),
         )
 
-    def _observed(self, s: FitStats) -> np.ndarray:
+    def _observed(self, s: FitStats, q: np.ndarray | None = None) -> np.ndarray:
         """(4,) bool: False for a segment with fewer than ``min_segment_inliers`` data
         inliers that the depth image could not test (``FitStats.segment_unobserved``), and
         for a foot it did not see (:meth:`_foot_seen`): the pelvis often (a lateral view),
@@ -469,7 +499,7 @@ class Tracker:
         (``_segments_ok``)."""
         few = np.asarray(s.segment_inliers) < max(self.config.min_segment_inliers, 1)
         seen = ~(few & np.asarray(s.segment_unobserved))
-        seen[3] &= self._foot_seen(s)
+        seen[3] &= self._foot_seen(s, q)
         return seen
 
     def _empty(self, time_s: float, status: str) -> FrameFit:
