@@ -408,8 +408,8 @@ class Tracker:
                       res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
             return self._fit(res, "failed", time_s, keep_q=False)
         self._failures = 0
-        observed = self._observed(res.stats, res.q)
-        if observed[3]:
+        seen = self._observed(res.stats, res.q)
+        if seen[3]:
             self._ankle_ref = (time_s, float(res.q[ANKLE]))
         elif q_pred is not None and self._foot_seen(res.stats) and np.isfinite(q_pred[ANKLE]):
             # the foot was seen but its fit turned it implausibly: not measured, and the
@@ -438,7 +438,7 @@ class Tracker:
             self._anchor = res.q.copy()
         if status == "tracked":
             self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
-        return self._fit(res, status, time_s, keep_q=True)
+        return self._fit(res, status, time_s, keep_q=True, observed=seen)
 
     def _recover(self, frame, q_pred, smeared: SolveResult | None = None
                  ) -> tuple[SolveResult, bool]:  # fmt: skip
@@ -475,8 +475,11 @@ class Tracker:
         res = initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up)
         return res, True
 
-    def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool) -> FrameFit:
+    def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool,
+             observed: np.ndarray | None = None) -> FrameFit:  # fmt: skip
         s = res.stats
+        if observed is None:
+            observed = self._observed(s, res.q) if keep_q else np.zeros(4, bool)
         return FrameFit(
             q=res.q[:N_COORDINATES].copy() if keep_q else np.full(N_COORDINATES, np.nan),
             status=status,
@@ -488,7 +491,7 @@ class Tracker:
             segment_inliers=np.asarray(s.segment_inliers, int),
             time_s=time_s,
             segment_coverage=np.asarray(s.segment_coverage, float),
-            segment_observed=self._observed(s, res.q) if keep_q else np.zeros(4, bool),
+            segment_observed=observed,
         )
 
     def _observed(self, s: FitStats, q: np.ndarray | None = None) -> np.ndarray:
