@@ -243,12 +243,14 @@ class Tracker:
             and s.inlier_ratio >= cover - COVERAGE_DROP
         )
 
-    def _segments_like_recent(self, s, foot_seen: bool) -> bool:
+    def _segments_like_recent(self, s, foot_seen: bool | None = None) -> bool:
         """Every leg segment with data fits about as tightly as it did on the recent tracked
         frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M
-        (the foot only when ``foot_seen``)."""
+        (the foot only when ``foot_seen``; None: :meth:`_foot_seen` of the stats)."""
         if len(self._recent) < QUALITY_MIN:
             return True
+        if foot_seen is None:
+            foot_seen = self._foot_seen(s)
         ref = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent])
         rms = np.asarray(s.segment_rmse_m, float)[1:]
         limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
@@ -256,7 +258,7 @@ class Tracker:
         checked[-1] &= foot_seen  # a foot the image did not see is not judged
         return bool(np.all(rms[checked] <= limit[checked]))
 
-    def _segments_ok(self, s, foot_seen: bool) -> bool:
+    def _segments_ok(self, s, foot_seen: bool | None = None) -> bool:
         """Per-segment fit: every leg segment (thigh, shank, foot) has data of its own, and
         no segment with data fits loosely.
 
@@ -280,6 +282,8 @@ class Tracker:
         it is held to ``max_rmse_m`` instead.
         """
         n = np.asarray(s.segment_inliers)[1:]
+        if foot_seen is None:
+            foot_seen = self._foot_seen(s)
         few = n < self.config.min_segment_inliers
         few[-1] &= foot_seen
         if np.any(few):
