@@ -36,7 +36,7 @@ from legmocap.geometry.rotations import kabsch, matrix_to_rotvec
 from legmocap.kinematics.angles import angles_from_landmarks, segment_frames
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
-from legmocap.models.articulated import COORDINATE_NAMES, forward_kinematics, marker_positions
+from legmocap.models.articulated import ANKLE_COORDINATE, forward_kinematics, marker_positions
 from legmocap.models.build import build_model
 from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
@@ -64,8 +64,6 @@ LEVEL_FPS = {"clean": 30.0, "realistic": 15.0}
 
 #: the anatomical frame (``kinematics.angles.segment_frames``) of each model segment
 SEGMENT_FRAMES = ("pelvis", "thigh", "shank", "foot")
-#: the ankle's coordinate (not measured where the foot was not seen)
-ANKLE = COORDINATE_NAMES.index("ankle_dorsiflexion")
 
 
 @dataclasses.dataclass
@@ -220,7 +218,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     diff = est - truth.angles_deg
     cfg = config or TrackConfig()
     qf = filter_coordinates(q_all, case.fps, cfg.filter_cutoff_hz, cfg.filter_order,
-                            times_s=truth.times_s, column_gaps={ANKLE: foot_missing})  # fmt: skip
+                            times_s=truth.times_s,
+                            column_gaps={ANKLE_COORDINATE: foot_missing})  # fmt: skip
     est_f = np.full((T, 5), np.nan)
     ok = np.all(np.isfinite(qf), axis=1)
     if ok.any():

@@ -39,6 +39,7 @@ __all__ = [
     "SEGMENTS",
     "N_COORDINATES",
     "COORDINATE_NAMES",
+    "ANKLE_COORDINATE",
     "CutPlane",
     "Segment",
     "ArticulatedModel",
@@ -55,6 +56,8 @@ COORDINATE_NAMES: tuple[str, ...] = (
     "hip_flexion", "hip_adduction", "hip_internal_rotation", "knee_flexion",
     "ankle_dorsiflexion",
 )  # fmt: skip
+#: index of the ankle coordinate in q (not measured where the foot was not seen)
+ANKLE_COORDINATE = COORDINATE_NAMES.index("ankle_dorsiflexion")
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import (
+    ANKLE_COORDINATE,
     COORDINATE_NAMES,
     N_COORDINATES,
     ArticulatedModel,
@@ -68,8 +69,7 @@ ProgressFn = Callable[[str, int, int], None]
 TrackerFactory = Callable[..., Any]
 
 _CHUNK_FRAMES = 16
-#: the ankle's coordinate and angle: not measured where the foot was not seen
-ANKLE_COORDINATE = COORDINATE_NAMES.index("ankle_dorsiflexion")
+#: the ankle's angle: not measured where the foot was not seen
 ANKLE_ANGLE = ANGLES.index("ankle_dorsiflexion")
 
 

@@ -39,7 +39,12 @@ from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
-from legmocap.models.articulated import COORDINATE_NAMES, N_COORDINATES, ArticulatedModel
+from legmocap.models.articulated import (
+    ANKLE_COORDINATE,
+    COORDINATE_NAMES,
+    N_COORDINATES,
+    ArticulatedModel,
+)
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import model_index
@@ -66,9 +71,8 @@ HIP_ROTATION = COORDINATE_NAMES.index("hip_internal_rotation")
 #: good frame
 PELVIS_TURN_SLACK_DEG = 5.0
 #: ankle change (deg) allowed on top of max_ankle_speed_deg_s x the time since the last
-#: frame whose ankle was measured, and the coordinate
+#: frame whose ankle was measured
 ANKLE_SLACK_DEG = 10.0
-ANKLE = COORDINATE_NAMES.index("ankle_dorsiflexion")
 #: a recovered fit must be as tight as the recent good frames (their median over the last
 #: QUALITY_FRAMES, once there are QUALITY_MIN): RMS <= RMSE_FACTOR x theirs + RMSE_SLACK_M,
 #: coverage >= theirs - COVERAGE_DROP
@@ -323,7 +327,7 @@ class Tracker:
         t_ref, a_ref = self._ankle_ref
         gap = max(self._now - t_ref, 0.0)
         limit = np.radians(ANKLE_SLACK_DEG + self.config.max_ankle_speed_deg_s * gap)
-        return bool(abs(float(q[ANKLE]) - a_ref) <= limit)
+        return bool(abs(float(q[ANKLE_COORDINATE]) - a_ref) <= limit)
 
     def _plausible(self, q: np.ndarray) -> bool:
         """False when the pelvis jumped farther than ``max_pelvis_speed_m_s`` allows (plus
@@ -414,12 +418,16 @@ class Tracker:
         self._failures = 0
         seen = self._observed(res.stats, res.q)
         if seen[3]:
-            self._ankle_ref = (time_s, float(res.q[ANKLE]))
-        elif q_pred is not None and self._foot_seen(res.stats) and np.isfinite(q_pred[ANKLE]):
+            self._ankle_ref = (time_s, float(res.q[ANKLE_COORDINATE]))
+        elif (
+            q_pred is not None
+            and self._foot_seen(res.stats)
+            and np.isfinite(q_pred[ANKLE_COORDINATE])
+        ):
             # the foot was seen but its fit turned it implausibly: not measured, and the
             # chain carries the predicted ankle, not the fitted one, into the next frames
             q_fixed = res.q.copy()
-            q_fixed[ANKLE] = q_pred[ANKLE]
+            q_fixed[ANKLE_COORDINATE] = q_pred[ANKLE_COORDINATE]
             res = replace(res, q=q_fixed)
         if self._good:
             res = SolveResult(
