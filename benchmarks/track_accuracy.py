@@ -36,7 +36,14 @@ from legmocap.geometry.rotations import kabsch, matrix_to_rotvec
 from legmocap.kinematics.angles import angles_from_landmarks, segment_frames
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
-from legmocap.models.articulated import ANKLE_COORDINATE, forward_kinematics, marker_positions
+from legmocap.models.articulated import (
+    ANKLE_COORDINATE,
+    COORDINATE_NAMES,
+    KNEE_COORDINATE,
+    forward_kinematics,
+    marker_positions,
+    unmeasured_coordinates,
+)
 from legmocap.models.build import build_model
 from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
@@ -84,6 +91,8 @@ class CaseResult:
     n_scored: int = 0
     #: scored frames tracked with the ankle measured (the foot seen: FrameFit.segment_observed)
     ankle_fraction: float = 1.0
+    #: scored frames tracked with the hip rotation and knee measured (the shank seen)
+    knee_fraction: float = 1.0
     #: (tracked frames, 4, 3) the tracker's own orientation error of each segment, deg
     #: (:func:`segment_errors`; NaN: not available, or the foot not seen)
     segment_error_deg: np.ndarray | None = None
@@ -184,7 +193,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
     wrong = 0
     t_total = 0.0
     truth_lm = truth.landmark_dict
-    foot_missing = np.zeros(T, bool)
+    observed = np.ones((T, 4), bool)  # the segments each tracked frame saw
+    shank_foot_names = set(model.segments[2].landmarks_m) | set(model.segments[3].landmarks_m)
     foot_names = set(model.segments[3].landmarks_m)
     seg_err = []
     for i, cloud in case.clouds:
@@ -204,29 +214,34 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         m = dict(zip(names, pos, strict=False))
         est[i] = np.degrees(angles_from_landmarks(m))
         common = [n for n in names if n in truth_lm]
-        if not fit.segment_observed[3]:  # the foot was not seen: no ankle, no foot landmarks
-            foot_missing[i] = True
+        observed[i] = fit.segment_observed
+        seg_err.append(segment_errors(case, fit.q, i))
+        if not fit.segment_observed[2]:  # no shank: no hip rotation, knee, ankle (landmarks)
+            est[i, 2:] = np.nan
+            common = [n for n in common if n not in shank_foot_names]
+            seg_err[-1][1, 1] = np.nan  # the thigh's rotation was held
+            seg_err[-1][2:] = np.nan
+        elif not fit.segment_observed[3]:  # the foot was not seen: no ankle, foot landmarks
             est[i, 4] = np.nan
             common = [n for n in common if n not in foot_names]
+            seg_err[-1][3] = np.nan
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
-        seg_err.append(segment_errors(case, fit.q, i))
-        if foot_missing[i]:
-            seg_err[-1][3] = np.nan
         if np.sqrt(np.mean(lm_err[-1] ** 2)) * 1e3 > WRONG_MM:
             wrong += 1
     diff = est - truth.angles_deg
     cfg = config or TrackConfig()
+    gaps = unmeasured_coordinates(observed)
     qf = filter_coordinates(q_all, case.fps, cfg.filter_cutoff_hz, cfg.filter_order,
-                            times_s=truth.times_s,
-                            column_gaps={ANKLE_COORDINATE: foot_missing})  # fmt: skip
+                            times_s=truth.times_s, column_gaps=gaps)  # fmt: skip
     est_f = np.full((T, 5), np.nan)
     ok = np.all(np.isfinite(qf), axis=1)
     if ok.any():
         names, pos = marker_positions(model, forward_kinematics(model, qf[ok]))
         m = {n: pos[:, k] for k, n in enumerate(names)}
         est_f[ok] = np.degrees(angles_from_landmarks(m))
-    est_f[foot_missing, 4] = np.nan
+    for c, g in gaps.items():
+        est_f[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
     keep = np.array([i not in case.dropped and i not in case.zero for i in range(T)])
     lm_rmse = float(np.sqrt(np.mean(np.concatenate(lm_err) ** 2)) * 1e3) if lm_err else np.nan
     return CaseResult(
@@ -238,7 +253,8 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         est_filtered_deg=est_f[keep],
         landmark_rmse_mm=lm_rmse,
         tracked_fraction=n_tracked / max(scored, 1),
-        ankle_fraction=(n_tracked - int(foot_missing.sum())) / max(scored, 1),
+        ankle_fraction=(n_tracked - int(gaps[ANKLE_COORDINATE].sum())) / max(scored, 1),
+        knee_fraction=(n_tracked - int(gaps[KNEE_COORDINATE].sum())) / max(scored, 1),
         ms_per_frame=1e3 * t_total / max(len(case.clouds) - 1, 1),
         statuses=statuses,
         wrong_tracked=wrong,
@@ -366,7 +382,8 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     s = angle_stats(r, filtered)
     if not filtered:
         print(f"\n{r.name}: landmark RMSE {r.landmark_rmse_mm:.1f} mm, tracked "
-              f"{100 * r.tracked_fraction:.1f} % (the ankle {100 * r.ankle_fraction:.1f} %), "
+              f"{100 * r.tracked_fraction:.1f} % (the knee {100 * r.knee_fraction:.1f} %, "
+              f"the ankle {100 * r.ankle_fraction:.1f} %), "
               f"tracking {r.ms_per_frame:.1f} CPU ms/frame, "
               f"{r.statuses}, tracked but wrong (> {WRONG_MM:.0f} mm) {r.wrong_tracked} "
               f"of {r.n_scored}")  # fmt: skip

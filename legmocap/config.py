@@ -363,6 +363,13 @@ class TrackConfig:
         ge=0,
         le=1,
     )
+    fit_thigh_without_shank: bool = _opt(
+        True,
+        "a frame that fails with its shank blurred (more than max_limb_unread_fraction of "
+        "it on pixels without a reading) is fitted again without the shank and foot: the "
+        "pelvis and thigh (the hip) are measured, the knee and ankle are not (the chain "
+        "carries their prediction)",
+    )
     max_segment_rmse_m: float = _opt(
         0.008,
         "a frame fails when the thigh's, shank's or foot's RMS residual (of its data "

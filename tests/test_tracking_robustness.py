@@ -260,16 +260,20 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
             assert err[4] < TOL_DEG, (i, err)
 
 
-@pytest.mark.parametrize("limit", [0.75, 1.0])
-def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit, monkeypatch):
+@pytest.mark.parametrize(("limit", "without_shank"), [(0.75, True), (0.75, False), (1.0, True)])
+def test_a_blurred_shank_leaves_the_hip_measured_or_fails_the_frame(
+    leg, limit, without_shank, monkeypatch
+):
     """A shank the depth image barely sees (a few of its pixels read, more than
     ``max_limb_unread_fraction`` of its model points on pixels without a reading) is not
-    carried by the prior: the frame is marked failed (the rule off, 1.0: it is kept), and
-    recovery does not run the global registration on it (seconds, and no other pose of
-    the leg makes the image show the limb)."""
+    carried by the prior: the frame is fitted again without the shank and foot, tracked
+    with the hip flexion and adduction measured and the shank and foot marked not seen
+    (``fit_thigh_without_shank``; off: the frame is marked failed; the unread rule off,
+    1.0: the full fit is kept); recovery does not run the global registration on it
+    (seconds, and no other pose of the leg makes the image show the limb)."""
     model, dense = leg
     rng = np.random.default_rng(7)
-    cfg = TrackConfig(max_limb_unread_fraction=limit)
+    cfg = TrackConfig(max_limb_unread_fraction=limit, fit_thigh_without_shank=without_shank)
     tracker = Tracker(model, cfg, INTRINSICS, floor_plane=FLOOR)
     searched = []  # frames the global registration of recovery ran on
     initialise = tracker_module.initialise
@@ -278,7 +282,7 @@ def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit, monkey
         "initialise",
         lambda *a, **k: (searched.append(tracker._now), initialise(*a, **k))[1],
     )
-    out = []
+    out, seen, hip = [], [], []
     for i in range(10):
         t = i / 30
         q = motion(model, t)
@@ -286,14 +290,23 @@ def test_a_blurred_shank_fails_the_frame_and_tracking_resumes(leg, limit, monkey
         if i in (4, 5):
             cloud = _blur(model, dense, q, cloud, segments=(2, 3), keep=0.15)
         f = tracker.step(cloud)
-        err = np.degrees(np.abs(f.q[6:] - q[6:])).max() if f.tracked else np.nan
-        out.append(("blur" if i in (4, 5) else "ok", f.status, err))
+        err = np.degrees(np.abs(f.q[6:] - q[6:])) if f.tracked else np.full(5, np.nan)
+        out.append(("blur" if i in (4, 5) else "ok", f.status, err.max() if f.tracked else np.nan))
+        seen.append(f.segment_observed.copy())
+        hip.append(err[:2])
     blurred = [s for k, s, _ in out if k == "blur"]
-    if limit < 1:
+    if limit < 1 and without_shank:
+        assert "failed" not in blurred, out
+        for i in (4, 5):  # hip flexion and adduction measured, the shank and foot not seen
+            assert np.all(seen[i][:2]) and not np.any(seen[i][2:]), (i, seen[i])
+            assert np.max(hip[i]) < TOL_DEG, (i, hip[i])
+        assert np.all(seen[6][1:3]), seen[6]  # the shank seen (and fitted) again at once
+    elif limit < 1:
         assert blurred == ["failed", "failed"], out
+    else:  # the shank's few points keep it tracked (and the foot not seen)
+        assert "failed" not in blurred, out
+    if limit < 1:
         # (the first frame's is the trial's initialisation) no global search can make the
         # image show the limb
         assert searched == [0.0], searched
-    else:  # the shank's few points keep it tracked (and the foot not seen)
-        assert "failed" not in blurred, out
     assert_tracked_again(out, 4)

@@ -107,6 +107,9 @@ def track(
 def _print_summaries(summaries: list) -> None:
     for s in summaries:
         ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
+        if s.no_shank:
+            ankle += (f" (hip rotation and knee not measured in {s.no_shank}: "
+                      "shank not seen)")  # fmt: skip
         if s.no_pelvis:
             ankle += f" (pelvis not seen in {s.no_pelvis}: its orientation held there)"
         click.echo(

@@ -137,6 +137,15 @@ class TrialResult:
         return self.tracked & np.asarray(self.segment_observed, bool)[:, 3]
 
     @property
+    def shank_unseen(self) -> np.ndarray:
+        """(T,) bool: tracked with the shank not seen (blurred by a fast swing): the hip
+        flexion and adduction are measured there, the hip rotation, knee and ankle are not
+        (not ``measured``)."""
+        if self.segment_observed is None:
+            return np.zeros(len(self.tracked), bool)
+        return self.tracked & ~np.asarray(self.segment_observed, bool)[:, 2]
+
+    @property
     def pelvis_unseen(self) -> np.ndarray:
         """(T,) bool: tracked with the pelvis not seen (hidden behind the arm or the flexed
         thigh): its orientation there is the tracker's held prediction, which the hip

@@ -40,6 +40,9 @@ __all__ = [
     "N_COORDINATES",
     "COORDINATE_NAMES",
     "ANKLE_COORDINATE",
+    "KNEE_COORDINATE",
+    "HIP_ROTATION_COORDINATE",
+    "unmeasured_coordinates",
     "CutPlane",
     "Segment",
     "ArticulatedModel",
@@ -58,6 +61,25 @@ COORDINATE_NAMES: tuple[str, ...] = (
 )  # fmt: skip
 #: index of the ankle coordinate in q (not measured where the foot was not seen)
 ANKLE_COORDINATE = COORDINATE_NAMES.index("ankle_dorsiflexion")
+#: indices of the knee and hip rotation coordinates in q (not measured where the shank was
+#: not seen: the thigh's rotation about its long axis shows through the shank)
+KNEE_COORDINATE = COORDINATE_NAMES.index("knee_flexion")
+HIP_ROTATION_COORDINATE = COORDINATE_NAMES.index("hip_internal_rotation")
+
+
+def unmeasured_coordinates(segment_observed: np.ndarray) -> dict[int, np.ndarray]:
+    """{coordinate index: (T,) bool} where a tracked frame did not measure the coordinate,
+    from its segments seen, segment_observed (T, 4) (``FrameFit.segment_observed``): the
+    foot not seen, the ankle; the shank not seen, the hip rotation, knee and ankle (the
+    tracker held them at their prediction). The joint angles of the same names
+    (``kinematics.angles.ANGLES``) are not measured there either."""
+    seen = np.asarray(segment_observed, bool).reshape(-1, len(SEGMENTS))
+    no_shank = ~seen[:, 2]
+    return {
+        HIP_ROTATION_COORDINATE: no_shank,
+        KNEE_COORDINATE: no_shank,
+        ANKLE_COORDINATE: no_shank | ~seen[:, 3],
+    }
 
 
 @dataclass(frozen=True)

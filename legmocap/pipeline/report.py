@@ -210,6 +210,12 @@ def _trial_sections(
             if n_no_ankle
             else ""
         )
+        n_no_shank = int(np.sum(tr.shank_unseen))
+        if n_no_shank:
+            no_ankle += (
+                f"; the hip rotation and knee not measured in {n_no_shank} (the sensor did "
+                "not see the shank)"
+            )
         n_no_pelvis = int(np.sum(tr.pelvis_unseen))
         if n_no_pelvis:
             no_ankle += (

@@ -47,10 +47,12 @@ from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import (
     ANKLE_COORDINATE,
     COORDINATE_NAMES,
+    KNEE_COORDINATE,
     N_COORDINATES,
     ArticulatedModel,
     forward_kinematics,
     marker_positions,
+    unmeasured_coordinates,
 )
 
 __all__ = [
@@ -69,8 +71,6 @@ ProgressFn = Callable[[str, int, int], None]
 TrackerFactory = Callable[..., Any]
 
 _CHUNK_FRAMES = 16
-#: the ankle's angle: not measured where the foot was not seen
-ANKLE_ANGLE = ANGLES.index("ankle_dorsiflexion")
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,7 @@ class TrialSummary:
     fps: float  # frames processed per second of wall time (this run)
     no_ankle: int = 0  # tracked frames whose foot was not seen (no ankle angle)
     no_pelvis: int = 0  # tracked frames whose pelvis was not seen (held orientation)
+    no_shank: int = 0  # tracked frames whose shank was not seen (no hip rotation, knee)
 
 
 def _utc_now() -> str:
@@ -299,22 +300,28 @@ def _finish_trial(
     fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
     tc = config.track
     tracked = np.isin(arrays["status"], (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"]))
-    # a tracked frame whose foot the depth image did not see: no ankle (the chain's
-    # prediction carries the foot, which is not a measurement)
-    foot_unseen = tracked & ~arrays["segment_observed"][:, 3]
+    # a tracked frame whose foot (shank) the depth image did not see: no ankle (no hip
+    # rotation, knee and ankle); the chain's prediction carries them, not a measurement
+    gaps = {c: tracked & g for c, g in unmeasured_coordinates(arrays["segment_observed"]).items()}
     q_f = q.copy()
     if np.isfinite(q).all(axis=1).any() and tc.filter_cutoff_hz < fs / 2:
         q_f = filter_coordinates(q, fs, tc.filter_cutoff_hz, tc.filter_order, times_s=times_s,
-                                 column_gaps={ANKLE_COORDINATE: foot_unseen})  # fmt: skip
+                                 column_gaps=gaps)  # fmt: skip
     elif np.isfinite(q).any():
         notes["filter"] = f"not filtered: cut-off {tc.filter_cutoff_hz} Hz >= Nyquist {fs / 2}"
     _, names, _, angles_raw = kinematics_from_q(model, q)
     poses, names, markers, angles = kinematics_from_q(model, q_f)
-    angles_raw[foot_unseen, ANKLE_ANGLE] = np.nan
-    angles[foot_unseen, ANKLE_ANGLE] = np.nan
+    for c, g in gaps.items():
+        angles_raw[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
+        angles[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
+    foot_unseen = gaps[ANKLE_COORDINATE] & ~gaps[KNEE_COORDINATE]
+    shank_unseen = gaps[KNEE_COORDINATE]
     if foot_unseen.any():
         notes["ankle"] = (f"{int(foot_unseen.sum())} tracked frames without the ankle "
                           "(foot not seen)")  # fmt: skip
+    if shank_unseen.any():
+        notes["shank"] = (f"{int(shank_unseen.sum())} tracked frames without hip rotation, "
+                          "knee and ankle (shank not seen)")  # fmt: skip
     T_lab_camera = np.eye(4)
     try:
         from legmocap.kinematics.lab_frame import lab_frame_from_tracking
@@ -524,6 +531,7 @@ def track_session(
                         fps=(n - start) / run_s if run_s > 0 else float("nan"),
                         no_ankle=int(np.sum(results[name].tracked & ~results[name].measured)),
                         no_pelvis=int(np.sum(results[name].pelvis_unseen)),
+                        no_shank=int(np.sum(results[name].shank_unseen)),
                     )
                 )
         provenance = {

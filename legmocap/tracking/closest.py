@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from legmocap.models.articulated import ArticulatedModel
 from legmocap.tracking.kernels import nearest_from_cell
 
-__all__ = ["SegmentIndex", "ModelIndex", "model_index"]
+__all__ = ["SegmentIndex", "ModelIndex", "model_index", "without_segments"]
 
 
 @numba.njit(cache=True)
@@ -162,6 +162,18 @@ class ModelIndex:
         glob = np.concatenate([first + i for first, i in zip(self.offsets, sel, strict=True)])
         return (np.ascontiguousarray(pts, float), np.ascontiguousarray(nrm, float), seg,
                 self.weights[glob])  # fmt: skip
+
+
+def without_segments(index: ModelIndex, dropped: tuple[int, ...]) -> ModelIndex:
+    """The index with the segments ``dropped`` (indices) out of the fit: data matched to
+    their model points and their model-to-data samples weigh 0. They still take the data
+    nearest to them (a blurred shank's smear does not pull the thigh) and are still counted
+    in the coverage statistics."""
+    w = np.array(index.weights, float)
+    for k in dropped:
+        first = int(index.offsets[k])
+        w[first : first + len(index.segments[k].points)] = 0.0
+    return ModelIndex(index.segments, index.sample_idx, index.packed, point_weights=w)
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, ModelIndex]] = {}

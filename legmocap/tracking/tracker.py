@@ -41,13 +41,14 @@ from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 from legmocap.models.articulated import (
     ANKLE_COORDINATE,
-    COORDINATE_NAMES,
+    HIP_ROTATION_COORDINATE,
+    KNEE_COORDINATE,
     N_COORDINATES,
     ArticulatedModel,
 )
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
-from legmocap.tracking.closest import model_index
+from legmocap.tracking.closest import model_index, without_segments
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
 from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
 from legmocap.tracking.terms import frame_data
@@ -64,9 +65,8 @@ MAX_PREDICTION_GAP_S = 0.25
 #: pelvis displacement allowed on top of max_pelvis_speed_m_s x the time since the last good
 PELVIS_SLACK_M = 0.05
 #: hip rotation change (deg) allowed on top of max_hip_rotation_speed_deg_s x the time since
-#: the last good frame, and the coordinate it is checked on
+#: the last good frame
 HIP_ROTATION_SLACK_DEG = 10.0
-HIP_ROTATION = COORDINATE_NAMES.index("hip_internal_rotation")
 #: pelvis turn (deg) allowed on top of max_pelvis_turn_speed_deg_s x the time since the last
 #: good frame
 PELVIS_TURN_SLACK_DEG = 5.0
@@ -187,6 +187,10 @@ class Tracker:
         self._ankle_ref: tuple[float, float] | None = None
         self._initialised = False
         self._now = 0.0
+        #: the index without the shank and foot (``_fit_without_shank``), built when needed
+        self._thigh_index = None
+        #: the last tracked frame was fitted without its shank (lost in a swing's blur)
+        self._shank_lost = False
 
     # -- prediction -------------------------------------------------------------------
     def predict(self, time_s: float) -> tuple[np.ndarray | None, bool]:
@@ -346,7 +350,7 @@ class Tracker:
         gap = max(self._now - t1, 0.0)
         allowed = PELVIS_SLACK_M + self.config.max_pelvis_speed_m_s * gap
         turn = np.radians(HIP_ROTATION_SLACK_DEG + self.config.max_hip_rotation_speed_deg_s * gap)
-        turned = abs(q[HIP_ROTATION] - q1[HIP_ROTATION])
+        turned = abs(q[HIP_ROTATION_COORDINATE] - q1[HIP_ROTATION_COORDINATE])
         ok = float(np.linalg.norm(q[:3] - q1[:3])) <= allowed and turned <= turn
         if ok and self.config.max_pelvis_turn_speed_deg_s > 0:
             limit = PELVIS_TURN_SLACK_DEG + self.config.max_pelvis_turn_speed_deg_s * gap
@@ -395,6 +399,7 @@ class Tracker:
         frame = frame_data(cloud, self.config, self._rng, max_points=limit)
         status = "tracked"
         from_global = False
+        shank_unread = False
         q_pred = None
         if not self._good:  # first frame, or nothing good yet: global registration
             initial = None if self._initialised else self.initial_q
@@ -409,15 +414,25 @@ class Tracker:
                 # a fit on a limb's smear: the search near the prediction may find the
                 # limb's pose that shows, the global registration (seconds) would not
                 smeared = self._limb_unread(res.stats)
-                res, from_global = self._recover(frame, q_pred, res if smeared else None)
+                first = res
+                res, from_global, fits = self._recover(frame, q_pred, res if smeared else None)
+                shank_unread = any(self._shank_unread(r) for r in [first, *fits])
+        without_shank = None
         if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
-            self._failures += 1
-            log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
-                      res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
-            return self._fit(res, "failed", time_s, keep_q=False)
+            if shank_unread or self._shank_lost:
+                without_shank = self._fit_without_shank(frame, q_pred)
+            if without_shank is None:
+                self._failures += 1
+                log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
+                          res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
+                return self._fit(res, "failed", time_s, keep_q=False)
+            res = without_shank
         self._failures = 0
+        self._shank_lost = without_shank is not None
         seen = self._observed(res.stats, res.q)
-        if seen[3]:
+        if without_shank is not None:
+            seen[2:] = False  # hip rotation, knee and ankle: the prediction's, not measured
+        elif seen[3]:
             self._ankle_ref = (time_s, float(res.q[ANKLE_COORDINATE]))
         elif (
             q_pred is not None
@@ -453,12 +468,13 @@ class Tracker:
         return self._fit(res, status, time_s, keep_q=True, observed=seen)
 
     def _recover(self, frame, q_pred, smeared: SolveResult | None = None
-                 ) -> tuple[SolveResult, bool]:  # fmt: skip
+                 ) -> tuple[SolveResult, bool, list[SolveResult]]:  # fmt: skip
         """The wider search of a failed frame: the articulated grid search around the
         prediction (``chain_search.py``: a fast swing), then perturbations of the last good
         pose, then the global registration (always after ``reinit_after_failures``), except
         after a first fit ``smeared`` on a limb's smear, which is returned instead.
-        Returns the best fit and whether it came from the global registration."""
+        Returns the best fit, whether it came from the global registration, and the fits
+        of the local searches."""
         cfg = self.config
         iters = max(cfg.max_iterations, 20)
         results = []
@@ -474,18 +490,80 @@ class Tracker:
                                         q_anchor=self._anchor))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
-                return best_of(good), False
+                return best_of(good), False, results
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
                                         max_iterations=iters))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
-                return best_of(good), False
+                return best_of(good), False, results
         if smeared is not None:
-            return smeared, False
+            return smeared, False, results
         res = initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up)
-        return res, True
+        return res, True, results
+
+    def _fit_without_shank(self, frame, q_pred) -> SolveResult | None:
+        """The fit of a frame whose shank the depth image did not see (blurred by a fast
+        swing; realistic kick at 15 Hz: 94-99 % of the shank's camera-facing points unread
+        while the thigh shows 1800-2800 points), called when recovery found no full fit
+        and the first fit or one of the search's had its shank mostly on unread pixels (or
+        the last frame was such a fit): the pelvis, hip flexion and adduction fitted to the
+        pelvis's and thigh's data (the shank and foot weigh nothing,
+        ``closest.without_segments``); the hip rotation, knee and ankle held at their
+        prediction (the thigh's near-circular section does not show its rotation, the shank
+        does: free, it turned 8-18 deg). From the prediction and from the last good pose,
+        the better fit that passes :meth:`_thigh_ok`; None when neither does (or no
+        prediction, or the option is off)."""
+        cfg = self.config
+        if q_pred is None or not cfg.fit_thigh_without_shank or cfg.solver != "lm":
+            return None
+        if self._thigh_index is None:
+            self._thigh_index = without_segments(self.index, (2, 3))
+        held = [HIP_ROTATION_COORDINATE, KNEE_COORDINATE, ANKLE_COORDINATE]
+        free = np.ones(N_COORDINATES, bool)
+        free[held] = False
+        good = []
+        for q_ref in (q_pred, self._good[-1][1]):
+            q0 = q_ref.copy()
+            q0[held] = q_pred[held]
+            res = solve_lm(self.model, self._thigh_index, frame, q0, cfg, self.intrinsics, q_pred,
+                           free=free, max_iterations=max(cfg.max_iterations, 20),
+                           q_anchor=self._anchor)  # fmt: skip
+            if self._thigh_ok(res):
+                good.append(res)
+        return best_of(good) if good else None
+
+    def _shank_unread(self, res: SolveResult) -> bool:
+        """Whether more of the fit's shank than ``max_limb_unread_fraction`` lies on pixels
+        without a reading."""
+        unread = float(np.asarray(res.stats.segment_unread, float)[2])
+        return unread > self.config.max_limb_unread_fraction
+
+    def _thigh_ok(self, res: SolveResult) -> bool:
+        """Whether a fit without the shank is good: the thigh passes the checks of a full
+        fit (``min_segment_inliers``, ``max_limb_unread_fraction``, ``max_segment_rmse_m``,
+        as tight and covered as on the recent tracked frames), the pelvis the speed and
+        upright checks."""
+        s, cfg = res.stats, self.config
+        unread = np.asarray(s.segment_unread, float)
+        rms = float(np.asarray(s.segment_rmse_m, float)[1])
+        ok = (
+            np.all(np.isfinite(res.q))
+            and not unread[1] > cfg.max_limb_unread_fraction
+            and int(s.segment_inliers[1]) >= max(cfg.min_segment_inliers, 1)
+            and rms <= cfg.max_segment_rmse_m
+        )
+        if ok and len(self._recent) >= QUALITY_MIN:
+            ref_rms = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:2]
+                                         for f in self._recent])[0]  # fmt: skip
+            ref_cover = _column_nanmedian([np.asarray(f.segment_coverage, float)[1:2]
+                                           for f in self._recent])[0]  # fmt: skip
+            cover = float(np.asarray(s.segment_coverage, float)[1])
+            ok = not (rms > SEGMENT_RMSE_FACTOR * ref_rms + SEGMENT_RMSE_SLACK_M) and not (
+                cover < ref_cover - COVERAGE_DROP
+            )
+        return bool(ok and self._plausible(res.q) and self._upright(res.q))
 
     def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool,
              observed: np.ndarray | None = None) -> FrameFit:  # fmt: skip
