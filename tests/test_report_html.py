@@ -139,8 +139,10 @@ def test_report_counts_frames_without_the_ankle(tmp_path: Path) -> None:
     seen = np.ones((40, 4), bool)
     seen[np.flatnonzero(trial.tracked)[10:13], 3] = False
     seen[np.flatnonzero(trial.tracked)[20:25], 0] = False
+    seen[np.flatnonzero(trial.tracked)[30:32], 2:] = False
     trial = dataclasses.replace(trial, segment_observed=seen)
     write_result(res, dataclasses.replace(result, trials={"a": trial}))
     page = make_report(res, tmp_path / "page.html").read_text()
-    assert "the ankle not measured in 3" in page
+    assert "the ankle not measured in 5" in page
+    assert "the hip rotation and knee not measured in 2" in page
     assert "the pelvis not seen in 5" in page

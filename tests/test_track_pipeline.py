@@ -51,8 +51,10 @@ class StandInTracker:
         self.q[9] = 0.8 * self.q[9] + 0.2 * (centre[0] * 3) + 0.01 * self.rng.normal()
         self.q[6] = 0.3 * np.sin(self.steps / 5)
         failed = self.steps % 7 == 0
-        # every 9th: foot not seen; every 4th: pelvis not seen
-        seen = np.array([self.steps % 4 != 0, True, True, self.steps % 9 != 0])
+        # every 9th: foot not seen; every 11th: shank (and foot) not seen; every 4th:
+        # pelvis not seen
+        shank = self.steps % 11 != 0
+        seen = np.array([self.steps % 4 != 0, True, shank, shank and self.steps % 9 != 0])
         return FrameFit(
             q=np.full(11, np.nan) if failed else self.q.copy(),
             status="failed" if failed else "tracked",
@@ -145,17 +147,24 @@ def test_result_content(files, reference) -> None:
     assert failed.sum() == 6  # every 7th fitted frame
     assert np.isnan(walk.q[~walk.tracked]).all() and np.isfinite(walk.q[walk.tracked]).all()
     assert np.isnan(walk.angles_rad[~walk.tracked]).all()
-    # a tracked frame whose foot was not seen has no ankle angle, raw or filtered
+    # a tracked frame whose foot was not seen has no ankle angle, raw or filtered; one whose
+    # shank was not seen has no hip rotation, knee and ankle angle
     no_foot = walk.tracked & ~walk.segment_observed[:, 3]
-    assert no_foot.sum() == 4 and np.array_equal(walk.measured, walk.tracked & ~no_foot)
+    no_shank = walk.tracked & ~walk.segment_observed[:, 2]
+    assert np.array_equal(walk.shank_unseen, no_shank) and no_shank.sum() == 3
+    assert (no_foot & ~no_shank).sum() == 4 and no_shank[no_foot].sum() == 3
+    assert np.array_equal(walk.measured, walk.tracked & ~no_foot)
     for a in (walk.angles_rad, walk.angles_rad_raw):
-        assert np.isfinite(a[walk.tracked, :4]).all() and np.isfinite(a[walk.measured]).all()
-        assert np.isnan(a[no_foot, 4]).all()
+        assert np.isfinite(a[walk.tracked, :2]).all() and np.isfinite(a[walk.measured]).all()
+        assert np.isfinite(a[walk.tracked & ~no_shank, :4]).all()
+        assert np.isnan(a[no_foot, 4]).all() and np.isnan(a[no_shank, 2:]).all()
     # filtered q feeds poses, markers and angles; raw angles come from the raw q
     poses, names, markers, angles = kinematics_from_q(result.model, walk.q_filtered)
     angles[no_foot, 4] = np.nan
+    angles[no_shank, 2:] = np.nan
     raw = kinematics_from_q(result.model, walk.q)[3]
     raw[no_foot, 4] = np.nan
+    raw[no_shank, 2:] = np.nan
     assert np.allclose(walk.poses_camera, poses, equal_nan=True)
     assert np.allclose(walk.markers_camera_m, markers, equal_nan=True)
     assert np.allclose(walk.angles_rad, angles, equal_nan=True)
@@ -174,7 +183,7 @@ def test_result_content(files, reference) -> None:
     by_name = {s.name: s for s in summaries}
     assert set(by_name) == {"walk", "kick", "tiny"}
     assert by_name["walk"].failed == 6 and by_name["walk"].no_data == 2
-    assert by_name["walk"].no_ankle == 4
+    assert by_name["walk"].no_ankle == 7 and by_name["walk"].no_shank == 3
     # a tracked frame whose pelvis was not seen keeps its angles and is counted
     hidden = walk.pelvis_unseen
     assert hidden.sum() > 0 and by_name["walk"].no_pelvis == int(hidden.sum())

@@ -25,6 +25,10 @@
 * a foot the depth image did not see (``max_foot_unread_fraction``: blurred by a fast
   swing) fails nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
   its ankle was not measured;
+* a frame that still fails with its shank on pixels without a reading is fitted again
+  without the shank and foot (``fit_thigh_without_shank``): tracked with the hip flexion
+  and adduction measured, ``segment_observed[2:]`` False (the hip rotation, knee and ankle
+  held at their prediction, not measured);
 * an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
 """
 
