@@ -28,6 +28,7 @@ def model() -> None:
 
     \b
     legmocap model build SCAN.ply [SCAN2.ply ...] -l LANDMARKS [-l ...] -o MODEL.h5
+    legmocap model calibrate-knee SESSION.h5 RESULT.h5 -o MODEL_KNEE.h5 [--trial NAME]
     legmocap model show MODEL.h5 -o model.png
     """
 
@@ -80,6 +81,44 @@ def build(
         click.echo(f"wrote {path}")
     else:
         click.echo(run_or_fail(ctx, describe, path))
+
+
+@model.command("calibrate-knee")
+@click.argument("session_path", metavar="SESSION.h5", type=click.Path(dir_okay=False))
+@click.argument("result_path", metavar="RESULT.h5", type=click.Path(dir_okay=False))
+@click.option(
+    "-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Model .h5."
+)
+@click.option(
+    "--trial",
+    default=None,
+    help="Trial to calibrate from (default: the one with the widest knee range).",
+)
+@click.option("--frames", "n_frames", type=click.IntRange(3, 200), default=20, show_default=True,
+              help="Frames of the trial to use, spread over its knee range.")  # fmt: skip
+@click.pass_context
+def calibrate_knee(
+    ctx: click.Context,
+    session_path: str,
+    result_path: str,
+    out_path: str,
+    trial: str | None,
+    n_frames: int,
+) -> None:
+    """Write the model of RESULT.h5 with the functional knee axis of a trial that flexes
+    the knee (30 deg or more; a slow flexion-extension is best): its epicondyles and
+    hinge turned to the axis the depth data show. Track again with the new model."""
+    from legmocap.pipeline.knee_axis import calibrate_knee_model
+
+    out = run_or_fail(ctx, calibrate_knee_model, session_path, result_path, out_path,
+                      ctx.obj["config"], trial=trial, n_frames=n_frames)  # fmt: skip
+    c = out.calibration
+    click.echo(
+        f"trial {out.trial}: knee axis turned {c.turned_deg:.2f} deg from the epicondyles' "
+        f"({c.n_frames} frames, knee {c.knee_range_deg[0]:.0f} to {c.knee_range_deg[1]:.0f} "
+        f"deg; fit RMS {1e3 * c.rmse_before_m:.2f} -> {1e3 * c.rmse_after_m:.2f} mm)"
+    )
+    click.echo(f"wrote {out.path}")
 
 
 @model.command("show")

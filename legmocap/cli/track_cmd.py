@@ -58,13 +58,15 @@ def track(
     def progress(name: str, done: int, total: int) -> None:
         if quiet:
             return
+        import sys
+
         from tqdm import tqdm
 
         bar = bars.get(name)
         if bar is None:
             bar = bars[name] = tqdm(
                 total=total, initial=done, desc=name, unit="frame", leave=True,
-                dynamic_ncols=True, file=click.get_text_stream("stderr"),
+                dynamic_ncols=True, file=sys.stderr,
             )  # fmt: skip
         bar.update(done - bar.n)  # type: ignore[attr-defined]
         if done >= total:

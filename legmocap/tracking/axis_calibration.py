@@ -1,0 +1,282 @@
+"""Functional knee axis: the hinge axis that best explains a tracked trial's depth data.
+
+The model's knee axis and the thigh's anatomical mediolateral axis both come from the
+epicondyles marked on the scan (``models.build``), and a palpating person's placement
+error of a few millimetres over the 80-100 mm between them turns that line by 2-4 deg;
+the part of the error about the thigh's long axis goes straight into the hip rotation
+angle (simulated realistic medium body, seed 0: -1.9 deg of its -2.0 to -2.7 deg placement
+floor). A trial that flexes the knee shows where the hinge really is: functional axis
+calibration (the mean helical / optimal hinge axis of gait labs; Besier et al. 2003,
+Ehrig et al. 2007) estimates it from the tracked motion.
+
+Here it is a bundle adjustment over frames of one tracked trial spread over its knee
+range: the axis (two coordinates in the plane normal to the placed axis) and every
+frame's 11 coordinates are fitted jointly to the frames' depth data with the tracker's
+own terms (data-to-model, visibility, joint limits; ``terms.py``); each frame's
+coordinates are eliminated by the Schur complement, so an iteration costs one tracker
+evaluation per frame. A weak prior (``prior_weight``) holds the axis near the placed one
+where the data say little (a rotation about the axis itself never changes it).
+``models.functional_axes.with_knee_axis`` then turns the model's epicondyles and hinge to
+the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from legmocap.config import TrackConfig
+from legmocap.errors import TrackingError
+from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import unit
+from legmocap.models.articulated import KNEE_COORDINATE, N_COORDINATES, ArticulatedModel
+from legmocap.tracking.chain import MOVES, apply_increment, chain_state
+from legmocap.tracking.closest import model_index
+from legmocap.tracking.kernels import ROBUST_KERNELS, data_rows, visibility_rows, visible_samples
+from legmocap.tracking.terms import (
+    LEVER_M,
+    FrameData,
+    correspondences,
+    normal_equations,
+    prior_rows,
+)
+
+__all__ = ["KneeAxisCalibration", "calibrate_knee_axis", "select_frames"]
+
+#: the knee range (deg) a trial must cover for its axis to be estimated
+MIN_KNEE_RANGE_DEG = 30.0
+#: frames of the bundle adjustment, by default
+N_FRAMES = 20
+#: the axis's pull toward the placed one, relative to the data (per frame, through LEVER_M)
+PRIOR_WEIGHT = 0.01
+#: bundle-adjustment iterations at most, and the axis step (rad) that ends them
+ITERATIONS = 10
+CONVERGED_RAD = np.radians(0.01)
+#: largest axis step of one iteration (rad)
+MAX_STEP_RAD = np.radians(3.0)
+
+
+@dataclass(frozen=True)
+class KneeAxisCalibration:
+    """The result of :func:`calibrate_knee_axis`.
+
+    axis_thigh : (3,) unit functional knee axis in the thigh's segment frame (the placed
+    axis's sense); placed_axis_thigh : (3,) the model's; turned_deg : the angle between
+    them; n_frames : frames used; knee_range_deg : (2,) their knee flexion range;
+    rmse_before_m / rmse_after_m : the frames' mean data RMS at the placed axis and at the
+    end; sd_deg : (2,) standard deviation of the axis about the two directions normal to it
+    (from the Schur complement's inverse, scaled by the residual); iterations : run.
+    """
+
+    axis_thigh: np.ndarray
+    placed_axis_thigh: np.ndarray
+    turned_deg: float
+    n_frames: int
+    knee_range_deg: np.ndarray
+    rmse_before_m: float
+    rmse_after_m: float
+    sd_deg: np.ndarray
+    iterations: int
+
+
+def select_frames(q: np.ndarray, usable: np.ndarray, n_frames: int = N_FRAMES) -> np.ndarray:
+    """Indices of up to n_frames frames spread evenly over the knee flexion range.
+
+    q : (T, 11) tracked coordinates; usable : (T,) bool frames that may be used (tracked,
+    every segment seen). Raises TrackingError when fewer than 3 frames are usable or their
+    knee range is below MIN_KNEE_RANGE_DEG."""
+    q = np.asarray(q, float)
+    ok = np.flatnonzero(np.asarray(usable, bool) & np.all(np.isfinite(q), axis=1))
+    if len(ok) < 3:
+        raise TrackingError(f"only {len(ok)} tracked frames with the whole leg seen")
+    knee = np.degrees(q[ok, KNEE_COORDINATE])
+    span = float(knee.max() - knee.min())
+    if span < MIN_KNEE_RANGE_DEG:
+        raise TrackingError(
+            f"the trial flexes the knee by {span:.0f} deg; the functional axis needs "
+            f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
+        )
+    order = ok[np.argsort(knee, kind="stable")]
+    pick = np.linspace(0, len(order) - 1, min(n_frames, len(order))).round().astype(int)
+    return np.unique(order[pick])
+
+
+def calibrate_knee_axis(
+    model: ArticulatedModel,
+    frames: list[FrameData],
+    qs: list[np.ndarray],
+    config: TrackConfig,
+    intrinsics: CameraIntrinsics,
+    *,
+    prior_weight: float = PRIOR_WEIGHT,
+    iterations: int = ITERATIONS,
+) -> KneeAxisCalibration:
+    """Estimate the knee's hinge axis from frames of a tracked trial (module docstring).
+
+    frames : the frames' data (``terms.frame_data`` of their processed clouds); qs : their
+    tracked coordinates (11,) each, the starting point. Raises TrackingError when the
+    knee range of the frames is below MIN_KNEE_RANGE_DEG."""
+    if len(frames) != len(qs) or len(frames) < 3:
+        raise TrackingError("the calibration needs 3 or more frames, each with its q")
+    qs = [np.asarray(q, float)[:N_COORDINATES].copy() for q in qs]
+    knee = np.degrees([q[KNEE_COORDINATE] for q in qs])
+    if float(np.ptp(knee)) < MIN_KNEE_RANGE_DEG:
+        raise TrackingError(
+            f"the frames flex the knee by {np.ptp(knee):.0f} deg; the functional axis needs "
+            f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
+        )
+    index = model_index(
+        model,
+        method=config.closest_points,
+        cell_m=config.grid_cell_m,
+        margin_m=config.max_correspondence_m,
+        model_samples=config.model_samples,
+        hip_taper_m=config.hip_taper_m,
+    )
+    n0 = unit(np.asarray(model.knee_axis_thigh, float))
+    basis = _tangent_basis(n0)
+    ab = np.zeros(2)  # the axis is unit(n0 + basis @ ab)
+    current = model
+    rms0 = rms = float("nan")
+    S = np.eye(2)
+    it = 0
+    for it in range(1, iterations + 1):  # noqa: B007 (reported)
+        S = np.zeros((2, 2))
+        b = np.zeros(2)
+        weight = 0.0
+        costs = []
+        solutions = []
+        tangents = _axis_tangents(n0, basis, ab)
+        for frame, q in zip(frames, qs, strict=True):
+            H, g, scale, cost = _frame_system(current, index, frame, q, config, intrinsics,
+                                              tangents)  # fmt: skip
+            n = N_COORDINATES
+            Hqq = H[:n, :n].copy()
+            Hqq[np.diag_indices(n)] *= 1.0 + 1e-3
+            Hqq[np.diag_indices(n)] += 1e-9 * scale
+            Hqa, Haa = H[:n, n:], H[n:, n:]
+            X = np.linalg.solve(Hqq, np.column_stack([Hqa, g[:n]]))
+            S += Haa - Hqa.T @ X[:, :2]
+            b += g[n:] - Hqa.T @ X[:, 2]
+            solutions.append(X)
+            weight += scale
+            costs.append(cost)
+        rms = float(np.nanmean(costs))
+        if it == 1:
+            rms0 = rms
+        k = prior_weight * weight * LEVER_M**2
+        step = -np.linalg.solve(S + k * np.eye(2), b + k * ab)
+        size = float(np.linalg.norm(step))
+        if size > MAX_STEP_RAD:
+            step *= MAX_STEP_RAD / size
+        for i, X in enumerate(solutions):
+            qs[i] = apply_increment(qs[i], -(X[:, 2] + X[:, :2] @ step))
+        ab = ab + step
+        current = _with_axis(model, unit(n0 + basis @ ab))
+        if size < CONVERGED_RAD:
+            break
+    axis = unit(n0 + basis @ ab)
+    with np.errstate(invalid="ignore"):
+        dof = max(sum(len(f.points) for f in frames) - len(frames) * N_COORDINATES - 2, 1)
+        sigma2 = (rms**2) * weight / dof if np.isfinite(rms) else np.nan
+        cov = np.linalg.pinv(S + prior_weight * weight * LEVER_M**2 * np.eye(2)) * sigma2
+    return KneeAxisCalibration(
+        axis_thigh=axis,
+        placed_axis_thigh=n0,
+        turned_deg=float(np.degrees(np.arccos(np.clip(axis @ n0, -1.0, 1.0)))),
+        n_frames=len(frames),
+        knee_range_deg=np.array([knee.min(), knee.max()]),
+        rmse_before_m=rms0,
+        rmse_after_m=rms,
+        sd_deg=np.degrees(np.sqrt(np.clip(np.diag(cov), 0.0, None))),
+        iterations=it,
+    )
+
+
+def _tangent_basis(n: np.ndarray) -> np.ndarray:
+    """(3, 2) two unit vectors normal to n and to each other."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = unit(a - (a @ n) * n)
+    return np.column_stack([u, np.cross(n, u)])
+
+
+def _axis_tangents(n0: np.ndarray, basis: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """(2, 3) the derivatives of the axis unit(n0 + basis @ ab) by a and b."""
+    v = n0 + basis @ ab
+    norm = float(np.linalg.norm(v))
+    n = v / norm
+    return np.stack([(basis[:, j] - (basis[:, j] @ n) * n) / norm for j in range(2)])
+
+
+def _with_axis(model: ArticulatedModel, axis: np.ndarray) -> ArticulatedModel:
+    from dataclasses import replace
+
+    return replace(model, knee_axis_thigh=axis)
+
+
+def _frame_system(
+    model: ArticulatedModel,
+    index,
+    frame: FrameData,
+    q: np.ndarray,
+    config: TrackConfig,
+    intrinsics: CameraIntrinsics,
+    tangents: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The normal equations (13, 13), (13,) of one frame in its 11 coordinates and the two
+    axis coordinates, the frame's data weight and its data RMS (m). Turning the hinge axis
+    n by t (normal to it) turns the shank and foot about the knee centre with the angular
+    velocity sin(theta) t + (1 - cos(theta)) n x t (the thigh frame; theta the hinge
+    angle): two more rotational columns of the chain's Jacobian."""
+    st = chain_state(model, q)
+    n = N_COORDINATES
+    Rt, tt = st.poses[1][:3, :3], st.poses[1][:3, 3]
+    nk = unit(np.asarray(model.knee_axis_thigh, float))
+    theta = -(q[KNEE_COORDINATE] - model.knee_ref_rad)
+    centre = Rt @ model.knee_in_thigh_m + tt
+    extra = [Rt @ (np.sin(theta) * t + (1.0 - np.cos(theta)) * np.cross(nk, t)) for t in tangents]
+    axes = np.vstack([st.axes, extra])
+    centres = np.vstack([st.centres, [centre, centre]])
+    n_seg = len(st.poses)
+    moves = np.zeros((n_seg, n + 2), bool)
+    moves[:, :n] = MOVES[:n_seg, :n]
+    moves[2:4, n:] = True  # the shank and the foot
+    kernel = ROBUST_KERNELS.index(config.robust_kernel)
+    pts = np.ascontiguousarray(frame.points, float)
+    seg, idx, dist, xm, nw = correspondences(st, index, pts, config)
+    H, g, wsum, _, dist = data_rows(
+        pts, seg.astype(np.int64), idx.astype(np.int64), np.asarray(dist, float),
+        np.ascontiguousarray(xm), np.ascontiguousarray(nw), index.weights,
+        float(config.max_tangential_m), bool(config.weight_by_point_count),
+        float(config.left_thigh_weight), kernel, float(config.robust_scale_m),
+        float(config.point_to_plane_weight), axes, centres, moves, n_seg,
+    )  # fmt: skip
+    H = normal_equations(H)
+    scale = max(float(wsum), 1.0)
+    if frame.depth_m is not None and frame.foreground is not None:
+        sp, sn, sseg, sw = index.samples
+        n_checked, x, s, pw, u, v, d, fg = visible_samples(
+            np.ascontiguousarray(st.poses), sp, sn, sseg, sw, float(intrinsics.fx),
+            float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+            np.asarray(intrinsics.distortion, float), frame.depth_m, frame.foreground,
+        )  # fmt: skip
+        if len(x) and config.free_space_weight > 0:
+            Hm, gm, _, _, _ = visibility_rows(
+                x, s, pw, u, v, d, fg, frame.foreground, frame.crop or (0, 0, 0, 0),
+                float(intrinsics.fx), float(intrinsics.fy), float(config.free_space_margin_m),
+                float(config.inlier_distance_m), kernel, float(config.robust_scale_m),
+                axes, centres, moves, n_seg,
+            )  # fmt: skip
+            k = config.free_space_weight * scale / max(n_checked, 1)
+            H = H + k * normal_equations(Hm)
+            g = g + k * gm
+    A, r, w = prior_rows(q, None, config, scale)
+    if len(r):
+        Ae = np.zeros((len(r), n + 2))
+        Ae[:, :n] = A
+        H = H + Ae.T @ (Ae * w[:, None])
+        g = g + Ae.T @ (w * r)
+    inliers = np.isfinite(dist) & (dist <= config.inlier_distance_m)
+    cost = float(np.sqrt(np.mean(dist[inliers] ** 2))) if inliers.any() else float("nan")
+    return H, g, scale, cost
