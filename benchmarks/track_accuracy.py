@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from legmocap.config import ModelConfig, PreprocessConfig, TrackConfig
-from legmocap.geometry.rotations import kabsch, matrix_to_rotvec
+from legmocap.geometry.rotations import kabsch, matrix_to_rotvec, unit
 from legmocap.kinematics.angles import angles_from_landmarks, segment_frames
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
@@ -45,6 +45,7 @@ from legmocap.models.articulated import (
     unmeasured_coordinates,
 )
 from legmocap.models.build import build_model
+from legmocap.models.functional_axes import with_knee_axis
 from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
 from legmocap.simulate.body import build_body
@@ -408,6 +409,44 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     return ok
 
 
+def calibrated_knee_axis(case: SimulatedCase, config: TrackConfig | None = None):
+    """The functional knee axis (``tracking.axis_calibration``) of a simulated trial: the
+    trial tracked with its model, frames spread over its knee range re-fitted with the
+    axis free, as ``legmocap model calibrate-knee`` does. Returns the
+    KneeAxisCalibration."""
+    from legmocap.tracking.axis_calibration import calibrate_knee_axis, select_frames
+    from legmocap.tracking.terms import frame_data
+
+    cfg = config or TrackConfig()
+    tracker = Tracker(case.model, cfg, case.intrinsics, floor_plane=case.floor_plane)
+    q = np.full((case.n_frames, 11), np.nan)
+    usable = np.zeros(case.n_frames, bool)
+    clouds = dict(case.clouds)
+    for i, cloud in case.clouds:
+        fit = tracker.step(cloud)
+        if fit.tracked:
+            q[i], usable[i] = fit.q, bool(np.all(fit.segment_observed))
+    picked = select_frames(q, usable)
+    rng = np.random.default_rng(0)
+    frames = [frame_data(clouds[int(i)], cfg, rng) for i in picked]
+    return calibrate_knee_axis(case.model, frames, list(q[picked]), cfg, case.intrinsics)
+
+
+def knee_axis_error_deg(case: SimulatedCase, axis_thigh: np.ndarray) -> np.ndarray:
+    """(2,) the error of a knee axis (thigh segment frame) against the true epicondyle line,
+    as rotations (deg) about the thigh's anterior X and long Y axis (the part about Y is
+    the hip rotation's); NaN without the scan's truth."""
+    ts = case.scan_landmarks_m
+    if ts is None:
+        return np.full(2, np.nan)
+    R = case.model.segments[1].T_scan_segment[:3, :3]
+    true = R.T @ unit(ts["RKNE"] - ts["RKNM"])
+    axes = R.T @ segment_frames(ts)["thigh"]
+    a = np.asarray(axis_thigh, float)
+    a = a if a @ true > 0 else -a
+    return np.degrees(axes.T @ np.cross(true, a))[:2]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
@@ -420,13 +459,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation", action="store_true", help="tracker options on --effect-case")
     ap.add_argument("--cache", default=None, help="directory to keep simulated cases in")
     ap.add_argument("--seed", type=int, default=0, help="simulation seed (landmark draw, noise)")
+    ap.add_argument(
+        "--calibrate-knee",
+        default=None,
+        metavar="MOTION",
+        help="track every case with the knee axis calibrated from this motion's "
+        "trial of the same subject (legmocap model calibrate-knee; e.g. flex90)",
+    )
     args = ap.parse_args(argv)
     dur = 1.5 if args.quick else None
     summary = []
     for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
+            axis = None
+            if args.calibrate_knee:
+                cal_case = cached_case(args.cache, args.calibrate_knee, size, level,
+                                       duration_s=dur, seed=args.seed)  # fmt: skip
+                cal = calibrated_knee_axis(cal_case)
+                axis = cal.axis_thigh
+                placed = knee_axis_error_deg(cal_case, cal_case.model.knee_axis_thigh)
+                found = knee_axis_error_deg(cal_case, axis)
+                print(f"\n{size}/{level}: knee axis from {args.calibrate_knee}, turned "
+                      f"{cal.turned_deg:.2f} deg; error about the thigh's X, Y (deg): placed "
+                      f"{placed[0]:5.2f} {placed[1]:5.2f}, calibrated "
+                      f"{found[0]:5.2f} {found[1]:5.2f}")  # fmt: skip
             for case in args.cases.split(","):
                 sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed)
+                if axis is not None:
+                    sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
                 summary.append((r.name, print_case(r, level)))
                 rms, mean = placement_floor(sc)

@@ -413,14 +413,22 @@ class Tracker:
         else:
             q_pred, use_prior = self.predict(time_s)
             res = self._solve(frame, q_pred, q_pred if use_prior else None)
-            if not self._ok(res):
-                status = "reinitialised"
+            first_ok = self._ok(res)
+            if not first_ok or self._shank_lost:
                 # a fit on a limb's smear: the search near the prediction may find the
-                # limb's pose that shows, the global registration (seconds) would not
+                # limb's pose that shows, the global registration (seconds) would not.
+                # After a frame fitted without its shank the prediction's knee is stale
+                # (realistic kick: 70 deg off after two such frames) and a first fit that
+                # passes may have turned the pelvis to make up for it: the grid search
+                # runs too, and the better of its fits and the first one wins
                 smeared = self._limb_unread(res.stats)
                 first = res
-                res, from_global, fits = self._recover(frame, q_pred, res if smeared else None)
+                res, from_global, fits = self._recover(
+                    frame, q_pred, res if smeared else None, also=first if first_ok else None
+                )
                 shank_unread = any(self._shank_unread(r) for r in [first, *fits])
+                if res is not first:
+                    status = "reinitialised"
         without_shank = None
         if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
             if shank_unread or self._shank_lost:
@@ -471,14 +479,15 @@ class Tracker:
             self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
         return self._fit(res, status, time_s, keep_q=True, observed=seen)
 
-    def _recover(self, frame, q_pred, smeared: SolveResult | None = None
+    def _recover(self, frame, q_pred, smeared: SolveResult | None = None,
+                 also: SolveResult | None = None,
                  ) -> tuple[SolveResult, bool, list[SolveResult]]:  # fmt: skip
         """The wider search of a failed frame: the articulated grid search around the
         prediction (``chain_search.py``: a fast swing), then perturbations of the last good
         pose, then the global registration (always after ``reinit_after_failures``), except
-        after a first fit ``smeared`` on a limb's smear, which is returned instead.
-        Returns the best fit, whether it came from the global registration, and the fits
-        of the local searches."""
+        after a first fit ``smeared`` on a limb's smear, which is returned instead; ``also``
+        (a good first fit) competes with the grid search's fits. Returns the best fit,
+        whether it came from the global registration, and the fits of the local searches."""
         cfg = self.config
         iters = max(cfg.max_iterations, 20)
         results = []
@@ -493,8 +502,12 @@ class Tracker:
                                         q_pred, max_iterations=iters,
                                         q_anchor=self._anchor))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
+            if also is not None:
+                good.append(also)
             if good:
                 return best_of(good), False, results
+        if also is not None:
+            return also, False, results
         if self._good and self._failures < cfg.reinit_after_failures:
             for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
