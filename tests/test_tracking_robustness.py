@@ -296,7 +296,8 @@ def test_a_blurred_shank_leaves_the_hip_measured_or_fails_the_frame(
         hip.append(err[:2])
     blurred = [s for k, s, _ in out if k == "blur"]
     if limit < 1 and without_shank:
-        assert "failed" not in blurred, out
+        # re-fitted after the full fit failed: reinitialised, not counted as a good frame
+        assert blurred == ["reinitialised", "reinitialised"], out
         for i in (4, 5):  # hip flexion and adduction measured, the shank and foot not seen
             assert np.all(seen[i][:2]) and not np.any(seen[i][2:]), (i, seen[i])
             assert np.max(hip[i]) < TOL_DEG, (i, hip[i])

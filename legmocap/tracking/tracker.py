@@ -427,7 +427,7 @@ class Tracker:
                     frame, q_pred, res if smeared else None, also=first if first_ok else None
                 )
                 shank_unread = any(self._shank_unread(r) for r in [first, *fits])
-                if res is not first:
+                if not first_ok or res is not first:
                     status = "reinitialised"
         without_shank = None
         if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
@@ -438,7 +438,7 @@ class Tracker:
                 log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
                           res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
                 return self._fit(res, "failed", time_s, keep_q=False)
-            res = without_shank
+            res, status = without_shank, "reinitialised"
         self._failures = 0
         self._shank_lost = without_shank is not None
         seen = self._observed(res.stats, res.q)
