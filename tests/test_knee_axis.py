@@ -140,6 +140,8 @@ def test_cli_calibrate_knee(tmp_path):
     assert turned < 1.5  # clean data, no placement error: the marked axis is right
     prov = m1.provenance["functional_knee_axis"]
     assert prov["trial"] == "flex90" and len(prov["frames"]) == 20
+    code, out = _run(["info", str(knee)])
+    assert code == 0 and "knee axis: functional, turned" in out and "trial flex90" in out, out
     bad = tmp_path / "bad.h5"
     for args, message in (
         (["--trial", "still"], "flexes the knee by"),

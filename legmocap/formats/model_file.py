@@ -299,6 +299,14 @@ def describe(path: str | Path) -> str:
         + "/".join(f"{np.degrees(v):.1f}" for v in model.q_scan[6:9])
         + " deg (flexion/adduction/internal rotation)"
     )
+    knee = prov.get("functional_knee_axis")
+    if isinstance(knee, dict):
+        lines.append(
+            f"  knee axis: functional, turned {knee.get('turned_deg', float('nan')):.2f} deg from "
+            f"the epicondyles' (trial {knee.get('trial', '?')} of {knee.get('result', '?')})"
+        )
+    else:
+        lines.append("  knee axis: the epicondyles' (RKNE-RKNM)")
     for item in prov.get("inputs", []):
         lines.append(
             f"  input {item.get('role', '')}: {item.get('path')} "
