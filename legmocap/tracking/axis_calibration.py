@@ -32,15 +32,8 @@ from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import unit
 from legmocap.models.articulated import KNEE_COORDINATE, N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import MOVES, apply_increment, chain_state
-from legmocap.tracking.closest import model_index
-from legmocap.tracking.kernels import ROBUST_KERNELS, data_rows, visibility_rows, visible_samples
-from legmocap.tracking.terms import (
-    LEVER_M,
-    FrameData,
-    correspondences,
-    normal_equations,
-    prior_rows,
-)
+from legmocap.tracking.closest import config_index
+from legmocap.tracking.terms import LEVER_M, FrameData, data_to_model, model_to_data, prior_rows
 
 __all__ = ["KneeAxisCalibration", "calibrate_knee_axis", "select_frames"]
 
@@ -126,14 +119,7 @@ def calibrate_knee_axis(
             f"the frames flex the knee by {np.ptp(knee):.0f} deg; the functional axis needs "
             f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
         )
-    index = model_index(
-        model,
-        method=config.closest_points,
-        cell_m=config.grid_cell_m,
-        margin_m=config.max_correspondence_m,
-        model_samples=config.model_samples,
-        hip_taper_m=config.hip_taper_m,
-    )
+    index = config_index(model, config)
     n0 = unit(np.asarray(model.knee_axis_thigh, float))
     basis = _tangent_basis(n0)
     ab = np.zeros(2)  # the axis is unit(n0 + basis @ ab)
@@ -242,41 +228,21 @@ def _frame_system(
     moves = np.zeros((n_seg, n + 2), bool)
     moves[:, :n] = MOVES[:n_seg, :n]
     moves[2:4, n:] = True  # the shank and the foot
-    kernel = ROBUST_KERNELS.index(config.robust_kernel)
-    pts = np.ascontiguousarray(frame.points, float)
-    seg, idx, dist, xm, nw = correspondences(st, index, pts, config)
-    H, g, wsum, _, dist = data_rows(
-        pts, seg.astype(np.int64), idx.astype(np.int64), np.asarray(dist, float),
-        np.ascontiguousarray(xm), np.ascontiguousarray(nw), index.weights,
-        float(config.max_tangential_m), bool(config.weight_by_point_count),
-        float(config.left_thigh_weight), kernel, float(config.robust_scale_m),
-        float(config.point_to_plane_weight), axes, centres, moves, n_seg,
-    )  # fmt: skip
-    H = normal_equations(H)
-    scale = max(float(wsum), 1.0)
-    if frame.depth_m is not None and frame.foreground is not None:
-        sp, sn, sseg, sw = index.samples
-        n_checked, x, s, pw, u, v, d, fg = visible_samples(
-            np.ascontiguousarray(st.poses), sp, sn, sseg, sw, float(intrinsics.fx),
-            float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
-            np.asarray(intrinsics.distortion, float), frame.depth_m, frame.foreground,
-        )  # fmt: skip
-        if len(x) and config.free_space_weight > 0:
-            Hm, gm, _, _, _ = visibility_rows(
-                x, s, pw, u, v, d, fg, frame.foreground, frame.crop or (0, 0, 0, 0),
-                float(intrinsics.fx), float(intrinsics.fy), float(config.free_space_margin_m),
-                float(config.inlier_distance_m), kernel, float(config.robust_scale_m),
-                axes, centres, moves, n_seg,
-            )  # fmt: skip
-            k = config.free_space_weight * scale / max(n_checked, 1)
-            H = H + k * normal_equations(Hm)
-            g = g + k * gm
+    jacobian = (axes, centres, moves)
+    dt = data_to_model(st, index, np.ascontiguousarray(frame.points, float), config, jacobian)
+    H, g = dt.H, dt.g
+    scale = max(dt.weight_sum, 1.0)
+    if config.free_space_weight > 0:
+        Hm, gm, n_checked, _, _ = model_to_data(st, index, frame, intrinsics, config, jacobian)
+        k = config.free_space_weight * scale / max(n_checked, 1)
+        H, g = H + k * Hm, g + k * gm
     A, r, w = prior_rows(q, None, config, scale)
     if len(r):
         Ae = np.zeros((len(r), n + 2))
         Ae[:, :n] = A
         H = H + Ae.T @ (Ae * w[:, None])
         g = g + Ae.T @ (w * r)
+    dist = dt.distances
     inliers = np.isfinite(dist) & (dist <= config.inlier_distance_m)
     cost = float(np.sqrt(np.mean(dist[inliers] ** 2))) if inliers.any() else float("nan")
     return H, g, scale, cost

@@ -18,10 +18,11 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from legmocap.config import TrackConfig
 from legmocap.models.articulated import ArticulatedModel
 from legmocap.tracking.kernels import nearest_from_cell
 
-__all__ = ["SegmentIndex", "ModelIndex", "model_index", "without_segments"]
+__all__ = ["SegmentIndex", "ModelIndex", "model_index", "config_index", "without_segments"]
 
 
 @numba.njit(cache=True)
@@ -192,6 +193,22 @@ def _hip_taper(segments, taper_m: float) -> np.ndarray:
                     w = np.minimum(w, np.clip(d / taper_m, 0.0, 1.0))
         out.append(w)
     return np.concatenate(out)
+
+
+def config_index(model: ArticulatedModel, config: TrackConfig, *, left_thigh: bool = False
+                 ) -> ModelIndex:  # fmt: skip
+    """:func:`model_index` with a TrackConfig's options (``closest_points``,
+    ``grid_cell_m``, ``max_correspondence_m`` as the grid's margin, ``model_samples``,
+    ``hip_taper_m``)."""
+    return model_index(
+        model,
+        method=config.closest_points,
+        cell_m=config.grid_cell_m,
+        margin_m=config.max_correspondence_m,
+        model_samples=config.model_samples,
+        hip_taper_m=config.hip_taper_m,
+        left_thigh=left_thigh,
+    )
 
 
 def model_index(

@@ -185,18 +185,25 @@ def correspondences(
 
 
 def data_to_model(
-    state: ChainState, index: ModelIndex, points: np.ndarray, config: TrackConfig
+    state: ChainState,
+    index: ModelIndex,
+    points: np.ndarray,
+    config: TrackConfig,
+    jacobian: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> DataTerm:
     """Normal equations of the data-to-model term (see module docstring; compiled:
-    ``kernels.data_rows``)."""
+    ``kernels.data_rows``). jacobian : (axes (n, 3), centres (n, 3), moves (S, >= n)) of
+    the unknowns when they are not the chain's coordinates (default: ``state.axes``,
+    ``state.centres``, ``MOVES``; ``axis_calibration`` adds the knee axis's two)."""
+    axes, centres, moves = jacobian or (state.axes, state.centres, MOVES)
     seg, idx, dist, xm, nw = correspondences(state, index, points, config)
     H, g, wsum, seg, dist = data_rows(
         np.ascontiguousarray(points, dtype=float), seg.astype(np.int64), idx.astype(np.int64),
         np.asarray(dist, float), np.ascontiguousarray(xm), np.ascontiguousarray(nw),
         index.weights, float(config.max_tangential_m), bool(config.weight_by_point_count),
         float(config.left_thigh_weight), ROBUST_KERNELS.index(config.robust_kernel),
-        float(config.robust_scale_m), float(config.point_to_plane_weight), state.axes,
-        state.centres, MOVES, len(state.poses),
+        float(config.robust_scale_m), float(config.point_to_plane_weight), axes, centres, moves,
+        len(state.poses),
     )  # fmt: skip
     return DataTerm(normal_equations(H), g, float(wsum), dist, seg)
 
@@ -207,16 +214,19 @@ def model_to_data(
     frame: FrameData,
     intrinsics: CameraIntrinsics,
     config: TrackConfig,
+    jacobian: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Normal equations of the free-space and silhouette rows (unit weights per row; the
-    caller scales them). Returns (H, g, n_checked, rms_m, (n_explained, n_tested, unread)):
+    caller scales them; ``jacobian`` as in :func:`data_to_model`). Returns (H, g,
+    n_checked, rms_m, (n_explained, n_tested, unread)):
     n_checked model points faced the camera; rms_m is the RMS violation over them; of the
     n_tested (4,) per segment that project onto a reading and are not hidden behind nearer
     foreground, n_explained (4,) lie within ``inlier_distance_m`` of the observed depth (the
     coverage); unread (4,) is the fraction of each segment's camera-facing points in the
     image that project onto pixels without a reading (NaN: none in the image).
     """
-    nq = len(state.q)
+    axes, centres, moves = jacobian or (state.axes, state.centres, MOVES)
+    nq = len(axes)
     if frame.depth_m is None or frame.foreground is None:
         return np.zeros((nq, nq)), np.zeros(nq), 0, 0.0, _NO_COVER
     sp, sn, sseg, sw = index.samples
@@ -232,7 +242,7 @@ def model_to_data(
         x, s, pw, u, v, d, fg, frame.foreground, frame.crop or (0, 0, 0, 0),
         float(intrinsics.fx), float(intrinsics.fy), float(config.free_space_margin_m),
         float(config.inlier_distance_m), ROBUST_KERNELS.index(config.robust_kernel),
-        float(config.robust_scale_m), state.axes, state.centres, MOVES, len(state.poses),
+        float(config.robust_scale_m), axes, centres, moves, len(state.poses),
     )  # fmt: skip
     rms = float(np.sqrt(sq / max(n_checked, 1)))
     kept = np.bincount(s, minlength=4)[:4]

@@ -52,7 +52,7 @@ from legmocap.models.articulated import (
 )
 from legmocap.tracking.chain import apply_increment, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
-from legmocap.tracking.closest import model_index, without_segments
+from legmocap.tracking.closest import config_index, without_segments
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
 from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
 from legmocap.tracking.terms import frame_data
@@ -171,14 +171,8 @@ class Tracker:
             n = np.asarray(floor_plane, float)[:3]
             if np.linalg.norm(n) > 0:
                 self.up = n / np.linalg.norm(n)
-        self.index = model_index(
-            model,
-            method=config.closest_points,
-            cell_m=config.grid_cell_m,
-            margin_m=config.max_correspondence_m,
-            model_samples=config.model_samples,
-            hip_taper_m=config.hip_taper_m,
-            left_thigh=config.left_thigh and config.solver == "lm",
+        self.index = config_index(
+            model, config, left_thigh=config.left_thigh and config.solver == "lm"
         )
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
