@@ -154,3 +154,16 @@ def test_cli_calibrate_knee(tmp_path):
     code, out = _run(["model", "calibrate-knee", str(other / "session.h5"), str(res), "-o",
                       str(bad)])  # fmt: skip
     assert code == 1 and "was not tracked from" in out and not bad.exists(), out
+
+
+def test_the_calibration_processes_and_fits_as_the_result_was_tracked():
+    """The result's recorded preprocess and track tables win over the current ones; an
+    unreadable record (a key of another version) leaves the current configuration."""
+    from legmocap.config import Config
+    from legmocap.pipeline.knee_axis import _as_tracked
+
+    current = Config()
+    got = _as_tracked({"track": {"max_iterations": 7}, "export": {"x": 1}}, current)
+    assert got.track.max_iterations == 7 and got.export == current.export
+    assert _as_tracked({"track": {"no_such_option": 1}}, current) is current
+    assert _as_tracked({}, current) is current

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from legmocap.config import Config
-from legmocap.errors import FormatError, TrackingError
+from legmocap.config import Config, config_from_dict
+from legmocap.errors import ConfigError, FormatError, TrackingError
 from legmocap.formats.hashing import file_sha256
 from legmocap.formats.model_file import write_model
 from legmocap.formats.result_file import read_result
@@ -56,7 +56,9 @@ def calibrate_knee_model(
     n_frames: int = N_FRAMES,
 ) -> KneeAxisOutcome:
     """Write ``out_path``, the result's model with the functional knee axis of ``trial``
-    (default: the trial whose usable frames span the widest knee range).
+    (default: the trial whose usable frames span the widest knee range). The frames are
+    processed and fitted with the result's recorded frame processing and tracking
+    configuration (``config`` for the rest, and where the result has none).
 
     Raises FormatError for unreadable inputs or a result tracked from another session,
     TrackingError for an unknown trial or one that flexes the knee too little; no output
@@ -69,6 +71,7 @@ def calibrate_knee_model(
     if not out_path.parent.is_dir():
         raise FormatError(f"{out_path.parent}: output folder does not exist")
     result = read_result(result_path)
+    config = _as_tracked(result.config, config)
     tracked_from = result.provenance.get("session_sha256")
     if tracked_from and tracked_from != file_sha256(session_path):
         raise FormatError(f"{result_path} was not tracked from {session_path}")
@@ -119,6 +122,20 @@ def calibrate_knee_model(
     )
     path = write_model(out_path, model, model.provenance.get("config"))
     return KneeAxisOutcome(path, trial, calibration)
+
+
+def _as_tracked(recorded: dict, config: Config) -> Config:
+    """``config`` with the frame processing and tracking the result was made with (its
+    recorded configuration), so that the frames are processed and fitted as they were
+    tracked; ``config`` itself when the record is missing or not readable."""
+    stages = {k: recorded[k] for k in ("preprocess", "track") if isinstance(recorded.get(k), dict)}
+    if not stages:
+        return config
+    try:
+        return config_from_dict(stages, base=config)
+    except ConfigError as exc:
+        log.warning("the result's configuration is not readable (%s): using the current one", exc)
+        return config
 
 
 def _knee_span(q: np.ndarray, usable: np.ndarray) -> float:
