@@ -38,10 +38,10 @@ from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import (
     ANKLE_COORDINATE,
-    COORDINATE_NAMES,
     KNEE_COORDINATE,
     forward_kinematics,
     marker_positions,
+    unmeasured_angles,
     unmeasured_coordinates,
 )
 from legmocap.models.build import build_model
@@ -217,19 +217,18 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         common = [n for n in names if n in truth_lm]
         observed[i] = fit.segment_observed
         seg_err.append(segment_errors(case, fit.q, i))
-        if not fit.segment_observed[2]:  # no shank: no hip rotation, knee, ankle (landmarks)
-            est[i, 2:] = np.nan
+        if not fit.segment_observed[2]:  # no shank: no shank or foot landmarks
             common = [n for n in common if n not in shank_foot_names]
             seg_err[-1][1, 1] = np.nan  # the thigh's rotation was held
             seg_err[-1][2:] = np.nan
-        elif not fit.segment_observed[3]:  # the foot was not seen: no ankle, foot landmarks
-            est[i, 4] = np.nan
+        elif not fit.segment_observed[3]:  # the foot was not seen: no foot landmarks
             common = [n for n in common if n not in foot_names]
             seg_err[-1][3] = np.nan
         lm_err.append(np.array([np.linalg.norm(m[n] - truth_lm[n][i])
                                 for n in common]))  # fmt: skip
         if np.sqrt(np.mean(lm_err[-1] ** 2)) * 1e3 > WRONG_MM:
             wrong += 1
+    est[unmeasured_angles(observed)] = np.nan  # (hip rotation,) knee, ankle not measured
     diff = est - truth.angles_deg
     cfg = config or TrackConfig()
     gaps = unmeasured_coordinates(observed)
@@ -241,8 +240,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         names, pos = marker_positions(model, forward_kinematics(model, qf[ok]))
         m = {n: pos[:, k] for k, n in enumerate(names)}
         est_f[ok] = np.degrees(angles_from_landmarks(m))
-    for c, g in gaps.items():
-        est_f[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
+    est_f[unmeasured_angles(observed)] = np.nan
     keep = np.array([i not in case.dropped and i not in case.zero for i in range(T)])
     lm_rmse = float(np.sqrt(np.mean(np.concatenate(lm_err) ** 2)) * 1e3) if lm_err else np.nan
     return CaseResult(
@@ -420,13 +418,13 @@ def calibrated_knee_axis(case: SimulatedCase, config: TrackConfig | None = None)
     cfg = config or TrackConfig()
     tracker = Tracker(case.model, cfg, case.intrinsics, floor_plane=case.floor_plane)
     q = np.full((case.n_frames, 11), np.nan)
-    usable = np.zeros(case.n_frames, bool)
+    seen = np.zeros((case.n_frames, 4), bool)
     clouds = dict(case.clouds)
     for i, cloud in case.clouds:
         fit = tracker.step(cloud)
         if fit.tracked:
-            q[i], usable[i] = fit.q, bool(np.all(fit.segment_observed))
-    picked = select_frames(q, usable)
+            q[i], seen[i] = fit.q, fit.segment_observed
+    picked = select_frames(q, seen)
     rng = np.random.default_rng(0)
     frames = [frame_data(clouds[int(i)], cfg, rng) for i in picked]
     return calibrate_knee_axis(case.model, frames, list(q[picked]), cfg, case.intrinsics)

@@ -12,6 +12,7 @@ import numpy as np
 
 __all__ = [
     "unit",
+    "perpendicular",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -31,6 +32,13 @@ def unit(v: np.ndarray) -> np.ndarray:
     """v / |v| along the last axis."""
     v = np.asarray(v, float)
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def perpendicular(v: np.ndarray) -> np.ndarray:
+    """A unit vector normal to v (3,): v x e, e the x axis (the y axis when v is within
+    about 25 deg of x)."""
+    v = np.asarray(v, float)
+    return unit(np.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0]))
 
 
 def _rot(angle: np.ndarray, i: int, j: int) -> np.ndarray:

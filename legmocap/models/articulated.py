@@ -43,6 +43,7 @@ __all__ = [
     "KNEE_COORDINATE",
     "HIP_ROTATION_COORDINATE",
     "unmeasured_coordinates",
+    "unmeasured_angles",
     "CutPlane",
     "Segment",
     "ArticulatedModel",
@@ -80,6 +81,19 @@ def unmeasured_coordinates(segment_observed: np.ndarray) -> dict[int, np.ndarray
         KNEE_COORDINATE: no_shank,
         ANKLE_COORDINATE: no_shank | ~seen[:, 3],
     }
+
+
+def unmeasured_angles(segment_observed: np.ndarray) -> np.ndarray:
+    """(T, 5) bool, columns in ``kinematics.landmarks.ANGLES`` order: the joint angles a
+    tracked frame did not measure, those named as the coordinates of
+    :func:`unmeasured_coordinates`."""
+    from legmocap.kinematics.landmarks import ANGLES
+
+    gaps = unmeasured_coordinates(segment_observed)
+    out = np.zeros((len(next(iter(gaps.values()))), len(ANGLES)), bool)
+    for c, g in gaps.items():
+        out[:, ANGLES.index(COORDINATE_NAMES[c])] = g
+    return out
 
 
 @dataclass(frozen=True)

@@ -75,10 +75,8 @@ def calibrate_knee_model(
     tracked_from = result.provenance.get("session_sha256")
     if tracked_from and tracked_from != file_sha256(session_path):
         raise FormatError(f"{result_path} was not tracked from {session_path}")
-    usable = {
-        name: tr.tracked & np.all(np.asarray(tr.segment_observed, bool), axis=1)
-        if tr.segment_observed is not None
-        else tr.tracked
+    usable = {  # tracked q (NaN elsewhere) and the segments seen (select_frames: all)
+        name: tr.tracked if tr.segment_observed is None else tr.segment_observed
         for name, tr in result.trials.items()
     }
     if trial is None:
@@ -139,6 +137,10 @@ def _as_tracked(recorded: dict, config: Config) -> Config:
 
 
 def _knee_span(q: np.ndarray, usable: np.ndarray) -> float:
-    knee = np.asarray(q, float)[np.asarray(usable, bool), KNEE_COORDINATE]
-    knee = knee[np.isfinite(knee)]
-    return float(np.ptp(knee)) if len(knee) >= 3 else -1.0
+    """The knee range (deg) of the frames :func:`select_frames` may use; -1 when it would
+    refuse the trial."""
+    try:
+        picked = select_frames(q, usable, n_frames=len(q))
+    except TrackingError:
+        return -1.0
+    return float(np.degrees(np.ptp(np.asarray(q, float)[picked, KNEE_COORDINATE])))

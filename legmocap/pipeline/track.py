@@ -43,7 +43,6 @@ from legmocap.formats.hashing import file_sha256
 from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.filtering import filter_coordinates
-from legmocap.kinematics.landmarks import ANGLES
 from legmocap.models.articulated import (
     ANKLE_COORDINATE,
     COORDINATE_NAMES,
@@ -52,6 +51,7 @@ from legmocap.models.articulated import (
     ArticulatedModel,
     forward_kinematics,
     marker_positions,
+    unmeasured_angles,
     unmeasured_coordinates,
 )
 
@@ -311,9 +311,9 @@ def _finish_trial(
         notes["filter"] = f"not filtered: cut-off {tc.filter_cutoff_hz} Hz >= Nyquist {fs / 2}"
     _, names, _, angles_raw = kinematics_from_q(model, q)
     poses, names, markers, angles = kinematics_from_q(model, q_f)
-    for c, g in gaps.items():
-        angles_raw[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
-        angles[g, ANGLES.index(COORDINATE_NAMES[c])] = np.nan
+    no_angle = tracked[:, None] & unmeasured_angles(arrays["segment_observed"])
+    angles_raw[no_angle] = np.nan
+    angles[no_angle] = np.nan
     foot_unseen = gaps[ANKLE_COORDINATE] & ~gaps[KNEE_COORDINATE]
     shank_unseen = gaps[KNEE_COORDINATE]
     if foot_unseen.any():

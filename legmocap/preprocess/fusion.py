@@ -39,6 +39,7 @@ import numpy as np
 from legmocap.config import ModelConfig
 from legmocap.errors import ModelBuildError
 from legmocap.geometry.camera import CameraIntrinsics
+from legmocap.geometry.rotations import perpendicular
 
 __all__ = ["FusedScan", "undistort_depth", "fuse_depth_frames", "cut_floor_and_background"]
 
@@ -201,8 +202,7 @@ def _find_stage(points_m: np.ndarray, config: ModelConfig, patch_m: float) -> _S
     if np.all(np.isfinite(floor)):
         n = floor[:3]
         foot = centre - (centre @ n + floor[3]) * n
-        a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        a /= np.linalg.norm(a)
+        a = perpendicular(n)
         b = np.cross(n, a)
         g = np.arange(-patch_m, patch_m + 1e-9, 0.04)
         u, v = np.meshgrid(g, g)

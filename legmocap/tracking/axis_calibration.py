@@ -22,14 +22,14 @@ the result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from legmocap.config import TrackConfig
 from legmocap.errors import TrackingError
 from legmocap.geometry.camera import CameraIntrinsics
-from legmocap.geometry.rotations import unit
+from legmocap.geometry.rotations import perpendicular, unit
 from legmocap.models.articulated import KNEE_COORDINATE, N_COORDINATES, ArticulatedModel
 from legmocap.tracking.chain import MOVES, apply_increment, chain_state
 from legmocap.tracking.closest import config_index
@@ -76,20 +76,19 @@ class KneeAxisCalibration:
 def select_frames(q: np.ndarray, usable: np.ndarray, n_frames: int = N_FRAMES) -> np.ndarray:
     """Indices of up to n_frames frames spread evenly over the knee flexion range.
 
-    q : (T, 11) tracked coordinates; usable : (T,) bool frames that may be used (tracked,
-    every segment seen). Raises TrackingError when fewer than 3 frames are usable or their
-    knee range is below MIN_KNEE_RANGE_DEG."""
+    q : (T, 11) tracked coordinates (NaN rows: untracked); usable : (T,) bool frames that
+    may be used, or (T, 4) the segments each frame saw (``segment_observed``: a frame is
+    used when it saw every one). Raises TrackingError when fewer than 3 frames are usable or
+    their knee range is below MIN_KNEE_RANGE_DEG."""
     q = np.asarray(q, float)
-    ok = np.flatnonzero(np.asarray(usable, bool) & np.all(np.isfinite(q), axis=1))
+    usable = np.asarray(usable, bool)
+    if usable.ndim == 2:
+        usable = usable.all(axis=1)
+    ok = np.flatnonzero(usable & np.all(np.isfinite(q), axis=1))
     if len(ok) < 3:
         raise TrackingError(f"only {len(ok)} tracked frames with the whole leg seen")
     knee = np.degrees(q[ok, KNEE_COORDINATE])
-    span = float(knee.max() - knee.min())
-    if span < MIN_KNEE_RANGE_DEG:
-        raise TrackingError(
-            f"the trial flexes the knee by {span:.0f} deg; the functional axis needs "
-            f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
-        )
+    _check_knee_range(knee, "the trial flexes")
     order = ok[np.argsort(knee, kind="stable")]
     pick = np.linspace(0, len(order) - 1, min(n_frames, len(order))).round().astype(int)
     return np.unique(order[pick])
@@ -114,11 +113,7 @@ def calibrate_knee_axis(
         raise TrackingError("the calibration needs 3 or more frames, each with its q")
     qs = [np.asarray(q, float)[:N_COORDINATES].copy() for q in qs]
     knee = np.degrees([q[KNEE_COORDINATE] for q in qs])
-    if float(np.ptp(knee)) < MIN_KNEE_RANGE_DEG:
-        raise TrackingError(
-            f"the frames flex the knee by {np.ptp(knee):.0f} deg; the functional axis needs "
-            f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
-        )
+    _check_knee_range(knee, "the frames flex")
     index = config_index(model, config)
     n0 = unit(np.asarray(model.knee_axis_thigh, float))
     basis = _tangent_basis(n0)
@@ -180,10 +175,18 @@ def calibrate_knee_axis(
     )
 
 
+def _check_knee_range(knee_deg: np.ndarray, subject: str) -> None:
+    span = float(np.ptp(knee_deg))
+    if span < MIN_KNEE_RANGE_DEG:
+        raise TrackingError(
+            f"{subject} the knee by {span:.0f} deg; the functional axis needs "
+            f"{MIN_KNEE_RANGE_DEG:.0f} deg or more"
+        )
+
+
 def _tangent_basis(n: np.ndarray) -> np.ndarray:
     """(3, 2) two unit vectors normal to n and to each other."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = unit(a - (a @ n) * n)
+    u = perpendicular(n)
     return np.column_stack([u, np.cross(n, u)])
 
 
@@ -196,8 +199,6 @@ def _axis_tangents(n0: np.ndarray, basis: np.ndarray, ab: np.ndarray) -> np.ndar
 
 
 def _with_axis(model: ArticulatedModel, axis: np.ndarray) -> ArticulatedModel:
-    from dataclasses import replace
-
     return replace(model, knee_axis_thigh=axis)
 
 

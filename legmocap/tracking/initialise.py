@@ -19,6 +19,7 @@ from legmocap.geometry.rotations import (
     axis_angle_matrix,
     make_transform,
     matrix_to_rotvec,
+    perpendicular,
     rotvec_to_matrix,
     unit,
 )
@@ -47,8 +48,7 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if s < 1e-9:
         if c > 0:
             return np.eye(3)
-        perp = unit(np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0]))
-        return axis_angle_matrix(perp, np.pi)
+        return axis_angle_matrix(perpendicular(a), np.pi)
     return axis_angle_matrix(axis / s, np.arctan2(s, c))
 
 

@@ -90,6 +90,8 @@ COVERAGE_DROP = 0.25
 #: 15 Hz: a swing frame with the shank at 6.9 mm against 2.3-2.9 was kept 50 mm wrong)
 SEGMENT_RMSE_FACTOR = 2.0
 SEGMENT_RMSE_SLACK_M = 0.001
+#: the thigh's and the shank's entries of the per-segment statistics
+THIGH, SHANK = slice(1, 2), slice(2, 3)
 
 
 @dataclass(frozen=True)
@@ -253,16 +255,24 @@ class Tracker:
         """Every leg segment with data fits about as tightly as it did on the recent tracked
         frames: RMS at most SEGMENT_RMSE_FACTOR x its median there plus SEGMENT_RMSE_SLACK_M
         (the foot only when ``foot_seen``; None: :meth:`_foot_seen` of the stats)."""
-        if len(self._recent) < QUALITY_MIN:
+        limit = self._recent_segment_limits()
+        if limit is None:
             return True
         if foot_seen is None:
             foot_seen = self._foot_seen(s)
-        ref = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent])
         rms = np.asarray(s.segment_rmse_m, float)[1:]
-        limit = SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
         checked = np.isfinite(rms) & np.isfinite(limit)
         checked[-1] &= foot_seen  # a foot the image did not see is not judged
         return bool(np.all(rms[checked] <= limit[checked]))
+
+    def _recent_segment_limits(self) -> np.ndarray | None:
+        """(3,) the RMS each leg segment (thigh, shank, foot) may have: SEGMENT_RMSE_FACTOR x
+        its median over the recent tracked frames plus SEGMENT_RMSE_SLACK_M (NaN: no
+        median); None before QUALITY_MIN such frames."""
+        if len(self._recent) < QUALITY_MIN:
+            return None
+        ref = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:] for f in self._recent])
+        return SEGMENT_RMSE_FACTOR * ref + SEGMENT_RMSE_SLACK_M
 
     def _segments_ok(self, s, foot_seen: bool | None = None) -> bool:
         """Per-segment fit: every leg segment (thigh, shank, foot) has data of its own, and
@@ -304,10 +314,11 @@ class Tracker:
         checked[-1] &= foot_seen
         return bool(np.all(rms[checked] <= limit))
 
-    def _limb_unread(self, s: FitStats) -> bool:
-        """Whether more of the thigh's or the shank's camera-facing model points than
-        ``max_limb_unread_fraction`` project onto pixels without a reading (NaN: not tested)."""
-        unread = np.asarray(s.segment_unread, float)[1:3]
+    def _limb_unread(self, s: FitStats, segments: slice = slice(1, 3)) -> bool:
+        """Whether more of the thigh's or the shank's (``segments``) camera-facing model
+        points than ``max_limb_unread_fraction`` project onto pixels without a reading (NaN:
+        not tested)."""
+        unread = np.asarray(s.segment_unread, float)[segments]
         return bool(np.any(unread > self.config.max_limb_unread_fraction))
 
     def _foot_seen(self, s: FitStats, q: np.ndarray | None = None) -> bool:
@@ -420,7 +431,7 @@ class Tracker:
                 res, from_global, fits = self._recover(
                     frame, q_pred, res if smeared else None, also=first if first_ok else None
                 )
-                shank_unread = any(self._shank_unread(r) for r in [first, *fits])
+                shank_unread = any(self._limb_unread(r.stats, SHANK) for r in [first, *fits])
                 if not first_ok or res is not first:
                     status = "reinitialised"
         without_shank = None
@@ -545,35 +556,25 @@ class Tracker:
                 good.append(res)
         return best_of(good) if good else None
 
-    def _shank_unread(self, res: SolveResult) -> bool:
-        """Whether more of the fit's shank than ``max_limb_unread_fraction`` lies on pixels
-        without a reading."""
-        unread = float(np.asarray(res.stats.segment_unread, float)[2])
-        return unread > self.config.max_limb_unread_fraction
-
     def _thigh_ok(self, res: SolveResult) -> bool:
         """Whether a fit without the shank is good: the thigh passes the checks of a full
         fit (``min_segment_inliers``, ``max_limb_unread_fraction``, ``max_segment_rmse_m``,
         as tight and covered as on the recent tracked frames), the pelvis the speed and
         upright checks."""
         s, cfg = res.stats, self.config
-        unread = np.asarray(s.segment_unread, float)
         rms = float(np.asarray(s.segment_rmse_m, float)[1])
         ok = (
             np.all(np.isfinite(res.q))
-            and not unread[1] > cfg.max_limb_unread_fraction
+            and not self._limb_unread(s, THIGH)
             and int(s.segment_inliers[1]) >= max(cfg.min_segment_inliers, 1)
             and rms <= cfg.max_segment_rmse_m
         )
-        if ok and len(self._recent) >= QUALITY_MIN:
-            ref_rms = _column_nanmedian([np.asarray(f.segment_rmse_m, float)[1:2]
-                                         for f in self._recent])[0]  # fmt: skip
+        limit = self._recent_segment_limits()
+        if ok and limit is not None:
             ref_cover = _column_nanmedian([np.asarray(f.segment_coverage, float)[1:2]
                                            for f in self._recent])[0]  # fmt: skip
             cover = float(np.asarray(s.segment_coverage, float)[1])
-            ok = not (rms > SEGMENT_RMSE_FACTOR * ref_rms + SEGMENT_RMSE_SLACK_M) and not (
-                cover < ref_cover - COVERAGE_DROP
-            )
+            ok = not (rms > limit[0]) and not (cover < ref_cover - COVERAGE_DROP)
         return bool(ok and self._plausible(res.q) and self._upright(res.q))
 
     def _fit(self, res: SolveResult, status: str, time_s: float, keep_q: bool,
