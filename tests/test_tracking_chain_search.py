@@ -13,6 +13,7 @@ from legmocap.tracking.chain_search import (
     KNEE_FLEXION_DEG,
     chain_hypotheses,
     score_postures,
+    score_postures_reference,
 )
 from legmocap.tracking.closest import model_index
 from legmocap.tracking.terms import frame_data
@@ -74,3 +75,19 @@ def test_tracker_recovers_a_fast_swing_within_one_frame(leg):
     assert [f.status for f in fits] == ["tracked", "tracked", "reinitialised"]
     err = np.degrees(fits[-1].q[6:] - qs[-1][6:])
     assert np.abs(err).max() < 2.5, err
+
+
+def test_compiled_scores_equal_the_numpy_statement(leg):
+    model, dense = leg
+    truth = pose(model, (40, 5, -3), 60, 10)
+    cloud = render_cloud(model, dense, truth, noise_m=0.003, rng=np.random.default_rng(5))
+    cfg = TrackConfig()
+    index = model_index(model, model_samples=cfg.model_samples)
+    frame = frame_data(cloud, cfg, np.random.default_rng(0))
+    hip, knee = np.meshgrid(np.radians(HIP_FLEXION_DEG), np.radians(KNEE_FLEXION_DEG))
+    q = np.tile(pose(model, (0, 5, -3), 0, 10), (hip.size, 1))
+    q[:, 6], q[:, 9] = hip.ravel(), knee.ravel()
+    fast = score_postures(model, index, frame, INTRINSICS, q)
+    reference = score_postures_reference(model, index, frame, INTRINSICS, q)
+    assert np.ptp(reference) > 0.5  # the grid spans good and bad postures
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12)

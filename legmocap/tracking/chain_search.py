@@ -11,11 +11,15 @@ postures, by projecting the camera-facing model samples of the thigh, shank and 
 the observed depth image: confirmed (foreground within ``CONFIRM_M`` of the model's depth)
 minus free space (background seen behind the model, or outside the image), over the visible
 samples (generate-and-test; cf. the hypothesis scoring of Ganapathi et al. 2012). The best
-few, kept apart in the grid, are refined by the articulated solver.
+few, kept apart in the grid, are refined by the articulated solver. The scoring is a
+compiled loop (:func:`score_postures`, about 6 ms for the 315 postures of a frame); ``tests/
+test_tracking_chain_search.py`` checks it against the numpy statement
+:func:`score_postures_reference` (about 115 ms).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from legmocap.geometry.camera import CameraIntrinsics
@@ -23,7 +27,7 @@ from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.terms import FrameData
 
-__all__ = ["chain_hypotheses", "score_postures"]
+__all__ = ["chain_hypotheses", "score_postures", "score_postures_reference"]
 
 #: grids of the search (deg): hip flexion and knee flexion
 HIP_FLEXION_DEG = np.arange(-30.0, 120.1, 7.5)
@@ -43,6 +47,62 @@ def score_postures(
 ) -> np.ndarray:
     """Image score of postures q (N, 11): confirmed minus free-space fraction of the leg's
     camera-facing model samples (N,), -1 where fewer than 20 samples face the camera."""
+    poses = forward_kinematics(model, np.atleast_2d(q))  # (N, 4, 4, 4)
+    counts = np.zeros((len(poses), 3))  # confirmed, free space, camera-facing
+    for k in LEG_SEGMENTS:
+        sel = index.sample_idx[k]
+        _score_segment(
+            np.ascontiguousarray(poses[:, k, :3, :3]),
+            np.ascontiguousarray(poses[:, k, :3, 3]),
+            np.ascontiguousarray(index.segments[k].points[sel], dtype=np.float64),
+            np.ascontiguousarray(index.segments[k].normals[sel], dtype=np.float64),
+            np.ascontiguousarray(frame.depth_m, dtype=np.float64),
+            np.ascontiguousarray(frame.foreground, dtype=np.bool_),
+            float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
+            float(intrinsics.cy), counts,
+        )  # fmt: skip
+    conf, free, front_n = counts.T
+    return np.where(front_n >= 20, (conf - free) / np.maximum(front_n, 1), -1.0)
+
+
+@numba.njit(cache=True)
+def _score_segment(R, t, p, nrm, depth, fg, fx, fy, cx, cy, counts):  # pragma: no cover - jitted
+    # per posture a: the samples p (P, 3) moved by (R[a], t[a]); a camera-facing one is
+    # confirmed (foreground within CONFIRM_M of its depth) or lies over free space (outside
+    # the image, or background seen behind it); counts[a] += (confirmed, free, facing)
+    h, w = depth.shape
+    for a in range(R.shape[0]):
+        r = R[a]
+        for j in range(p.shape[0]):
+            x0 = r[0, 0] * p[j, 0] + r[0, 1] * p[j, 1] + r[0, 2] * p[j, 2] + t[a, 0]
+            x1 = r[1, 0] * p[j, 0] + r[1, 1] * p[j, 1] + r[1, 2] * p[j, 2] + t[a, 1]
+            x2 = r[2, 0] * p[j, 0] + r[2, 1] * p[j, 1] + r[2, 2] * p[j, 2] + t[a, 2]
+            n0 = r[0, 0] * nrm[j, 0] + r[0, 1] * nrm[j, 1] + r[0, 2] * nrm[j, 2]
+            n1 = r[1, 0] * nrm[j, 0] + r[1, 1] * nrm[j, 1] + r[1, 2] * nrm[j, 2]
+            n2 = r[2, 0] * nrm[j, 0] + r[2, 1] * nrm[j, 1] + r[2, 2] * nrm[j, 2]
+            if not (n0 * x0 + n1 * x1 + n2 * x2 < -0.2 * np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)):
+                continue
+            counts[a, 2] += 1.0
+            z = max(x2, 1e-3)
+            u = int(np.rint(fx * x0 / z + cx))
+            v = int(np.rint(fy * x1 / z + cy))
+            if u < 0 or u >= w or v < 0 or v >= h or not x2 > 0.1:
+                counts[a, 1] += 1.0
+            elif fg[v, u]:
+                if abs(depth[v, u] - z) < CONFIRM_M:
+                    counts[a, 0] += 1.0
+            elif depth[v, u] > z + CONFIRM_M:
+                counts[a, 1] += 1.0
+
+
+def score_postures_reference(
+    model: ArticulatedModel,
+    index: ModelIndex,
+    frame: FrameData,
+    intrinsics: CameraIntrinsics,
+    q: np.ndarray,
+) -> np.ndarray:
+    """:func:`score_postures` in numpy (the statement the compiled loop is tested against)."""
     poses = forward_kinematics(model, np.atleast_2d(q))  # (N, 4, 4, 4)
     depth, fg = frame.depth_m, frame.foreground
     H, W = depth.shape

@@ -6,11 +6,14 @@ is turned about that axis to ``init_hypotheses`` evenly spaced angles; each hypo
 placed so that its camera-facing points share the cloud's centroid, then refined by rigid
 ICP (pelvis 6 DOF, joints at the scan pose), and the best few by fit are refined by the
 full articulated solver. The best by fit score wins. An optional initial q (a pose file)
-is tried first and kept when it fits.
+is tried first and kept when it fits. The placements are scored by a compiled loop
+(:func:`placement_score`, checked in ``tests/test_tracking_initialise.py`` against its numpy
+statement :func:`placement_score_reference`).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from legmocap.config import TrackConfig
@@ -29,7 +32,14 @@ from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.lm import SolveResult, solve_lm
 from legmocap.tracking.terms import FrameData
 
-__all__ = ["global_hypotheses", "initialise", "local_hypotheses", "best_of"]
+__all__ = [
+    "global_hypotheses",
+    "initialise",
+    "local_hypotheses",
+    "best_of",
+    "placement_score",
+    "placement_score_reference",
+]
 
 PELVIS_ONLY = np.array([True] * 6 + [False] * 5)
 
@@ -157,38 +167,102 @@ def _score_rotations(mp, mn, cm, axis_m, axes, n_angles, offsets, cd, view, dept
             if front.sum() < 10:
                 continue
             vis = x0[front][:: max(1, int(front.sum()) // 150)]  # ~150 points score well
-            xs = vis[None] + offsets[:, None, :]  # (O, P, 3)
             if depth is None or fg is None:
                 scored += [(0.0, make_transform(R, cd - R @ cm + o), variant) for o in offsets[:1]]
                 continue
-            for _ in range(2):  # put the visible side on the observed depth
-                score, shift = _placement_score(xs, depth, fg, intrinsics)
-                xs = xs + shift[:, None, None] * view
-            score, _ = _placement_score(xs, depth, fg, intrinsics)
-            t_all = xs.mean(1) - vis.mean(0) + cd - R @ cm
+            # each placement's visible side put on the observed depth (two rounds), scored
+            score, shift = placement_score(vis, offsets, view, depth, fg, intrinsics, rounds=2)
+            t_all = offsets + shift[:, None] * view + cd - R @ cm
             for j in np.argsort(-score)[:per_rotation]:  # keep the hypotheses diverse
                 scored.append((float(score[j]), make_transform(R, t_all[j]), variant))
     return scored
 
 
-def _placement_score(xs: np.ndarray, depth: np.ndarray, fg: np.ndarray,
-                     intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Per placement (O, P, 3): confirmed minus free-space fraction, and the depth shift
-    (median observed - model depth over foreground pixels)."""
-    z = np.maximum(xs[..., 2], 1e-3)
-    u = np.round(intrinsics.fx * xs[..., 0] / z + intrinsics.cx).astype(int)
-    v = np.round(intrinsics.fy * xs[..., 1] / z + intrinsics.cy).astype(int)
+def placement_score(
+    points: np.ndarray,
+    offsets: np.ndarray,
+    view: np.ndarray,
+    depth: np.ndarray,
+    fg: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    rounds: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Placements of the points (P, 3) moved by offsets (O, 3) and then along the unit view
+    direction (3,) by ``rounds`` depth shifts (each the mean observed minus model depth over
+    the points on foreground pixels): the shift (O,) and the score (O,) after it, the
+    fraction of the points the depth image confirms (foreground within 5 cm) minus the
+    fraction over free space (outside the image, or background seen behind them)."""
+    score, shift = np.empty(len(offsets)), np.zeros(len(offsets))
+    _placement_kernel(np.ascontiguousarray(points, dtype=np.float64),
+                      np.ascontiguousarray(offsets, dtype=np.float64),
+                      np.ascontiguousarray(view, dtype=np.float64),
+                      np.ascontiguousarray(depth, dtype=np.float64),
+                      np.ascontiguousarray(fg, dtype=np.bool_), float(intrinsics.fx),
+                      float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+                      int(rounds), score, shift)  # fmt: skip
+    return score, shift
+
+
+@numba.njit(cache=True)
+def _placement_kernel(
+    p, offsets, view, depth, fg, fx, fy, cx, cy, rounds, score, shift
+):  # pragma: no cover - jitted
+    h, w = depth.shape
+    for o in range(offsets.shape[0]):
+        for r in range(rounds + 1):
+            t0 = offsets[o, 0] + shift[o] * view[0]
+            t1 = offsets[o, 1] + shift[o] * view[1]
+            t2 = offsets[o, 2] + shift[o] * view[2]
+            confirmed = free = on_fg = 0
+            diff = 0.0
+            for j in range(p.shape[0]):
+                z = max(p[j, 2] + t2, 1e-3)
+                u = int(np.rint(fx * (p[j, 0] + t0) / z + cx))
+                v = int(np.rint(fy * (p[j, 1] + t1) / z + cy))
+                if u < 0 or u >= w or v < 0 or v >= h:
+                    free += 1
+                elif fg[v, u]:
+                    on_fg += 1
+                    diff += depth[v, u] - z
+                    if abs(depth[v, u] - z) < 0.05:
+                        confirmed += 1
+                elif depth[v, u] > z + 0.05:
+                    free += 1
+            if r < rounds:
+                shift[o] += diff / max(on_fg, 1)
+            else:
+                score[o] = (confirmed - free) / p.shape[0]
+
+
+def placement_score_reference(
+    points: np.ndarray,
+    offsets: np.ndarray,
+    view: np.ndarray,
+    depth: np.ndarray,
+    fg: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    rounds: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`placement_score` in numpy (the statement the compiled loop is tested
+    against)."""
     H, W = depth.shape
-    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    uc, vc = np.clip(u, 0, W - 1), np.clip(v, 0, H - 1)
-    d = np.where(inside, depth[vc, uc], 0.0)
-    f = inside & fg[vc, uc]
-    diff = np.where(f, d - z, 0.0)
-    shift = diff.sum(1) / np.maximum(f.sum(1), 1)
-    confirmed = f & (np.abs(d - z) < 0.05)
-    free = (~inside) | (~f & (d > z + 0.05))
-    n = xs.shape[1]
-    return (confirmed.sum(1) - free.sum(1)) / n, shift
+    shift = np.zeros(len(offsets))
+    for r in range(rounds + 1):
+        xs = points[None] + (offsets + shift[:, None] * view)[:, None, :]  # (O, P, 3)
+        z = np.maximum(xs[..., 2], 1e-3)
+        u = np.round(intrinsics.fx * xs[..., 0] / z + intrinsics.cx).astype(int)
+        v = np.round(intrinsics.fy * xs[..., 1] / z + intrinsics.cy).astype(int)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        uc, vc = np.clip(u, 0, W - 1), np.clip(v, 0, H - 1)
+        d = np.where(inside, depth[vc, uc], 0.0)
+        f = inside & fg[vc, uc]
+        if r < rounds:
+            shift += np.where(f, d - z, 0.0).sum(1) / np.maximum(f.sum(1), 1)
+            continue
+        confirmed = f & (np.abs(d - z) < 0.05)
+        free = (~inside) | (~f & (d > z + 0.05))
+        score = (confirmed.sum(1) - free.sum(1)) / xs.shape[1]
+    return score, shift
 
 
 def local_hypotheses(q_last: np.ndarray, q_pred: np.ndarray | None, points: np.ndarray,

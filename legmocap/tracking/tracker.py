@@ -408,7 +408,7 @@ class Tracker:
         frame = frame_data(cloud, self.config, self._rng, max_points=limit)
         status = "tracked"
         from_global = False
-        shank_unread = False
+        without_shank = None
         q_pred = None
         if not self._good:  # first frame, or nothing good yet: global registration
             initial = None if self._initialised else self.initial_q
@@ -426,26 +426,21 @@ class Tracker:
                 # (realistic kick: 70 deg off after two such frames) and a first fit that
                 # passes may have turned the pelvis to make up for it: the grid search
                 # runs too, and the better of its fits and the first one wins
-                smeared = self._limb_unread(res.stats)
                 first = res
-                res, from_global, fits = self._recover(
-                    frame, q_pred, res if smeared else None, also=first if first_ok else None
-                )
-                shank_unread = any(self._limb_unread(r.stats, SHANK) for r in [first, *fits])
+                res, from_global, without_shank = self._recover(frame, q_pred, first, first_ok)
                 if not first_ok or res is not first:
                     status = "reinitialised"
-        without_shank = None
-        if not self._ok(res, strict=status == "reinitialised", pelvis_count=from_global):
-            if shank_unread or self._shank_lost:
-                without_shank = self._fit_without_shank(frame, q_pred)
-            if without_shank is None:
-                self._failures += 1
-                log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
-                          res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
-                return self._fit(res, "failed", time_s, keep_q=False)
-            res, status = without_shank, "reinitialised"
+        if without_shank is None and not self._ok(
+            res, strict=status == "reinitialised", pelvis_count=from_global
+        ):
+            self._failures += 1
+            log.debug("frame at %.3f s failed: rmse %.4f m, inliers %.2f", time_s,
+                      res.stats.rmse_m, res.stats.inlier_ratio)  # fmt: skip
+            return self._fit(res, "failed", time_s, keep_q=False)
         self._failures = 0
         self._shank_lost = without_shank is not None
+        if without_shank is not None:
+            res, status = without_shank, "reinitialised"
         seen = self._observed(res.stats, res.q)
         if without_shank is not None:
             seen[2:] = False  # hip rotation, knee and ankle: the prediction's, not measured
@@ -484,46 +479,69 @@ class Tracker:
             self._recent = (self._recent + [res.stats])[-QUALITY_FRAMES:]
         return self._fit(res, status, time_s, keep_q=True, observed=seen)
 
-    def _recover(self, frame, q_pred, smeared: SolveResult | None = None,
-                 also: SolveResult | None = None,
-                 ) -> tuple[SolveResult, bool, list[SolveResult]]:  # fmt: skip
-        """The wider search of a failed frame: the articulated grid search around the
-        prediction (``chain_search.py``: a fast swing), then perturbations of the last good
-        pose, then the global registration (always after ``reinit_after_failures``), except
-        after a first fit ``smeared`` on a limb's smear, which is returned instead; ``also``
-        (a good first fit) competes with the grid search's fits. Returns the best fit,
-        whether it came from the global registration, and the fits of the local searches."""
+    def _recover(self, frame, q_pred, first: SolveResult, first_ok: bool,
+                 ) -> tuple[SolveResult, bool, SolveResult | None]:  # fmt: skip
+        """The wider search of a frame whose first fit failed (or follows a frame fitted
+        without its shank), cheapest first:
+
+        1. the articulated grid search around the prediction and the last good pose
+           (``chain_search.py``: a fast swing), in which a passing first fit competes;
+        2. when a fit so far had its shank on unread pixels (or the last frame was fitted
+           without it), the fit without the shank (:meth:`_fit_without_shank`): the wider
+           searches cannot find a limb the image did not read (realistic kick: 11 local
+           fits and a 2.8 s global registration, all failing, came before it);
+        3. perturbations of the last good pose (``local_hypotheses``), unless
+           ``reinit_after_failures`` frames have failed in a row;
+        4. the first fit when it lay on a limb's smear, else the global registration; the
+           fit without the shank when that fails and a local fit had the shank unread.
+
+        Returns the fit, whether it came from the global registration, and the fit without
+        the shank (None: not needed or none passed; when given, it is the frame's fit)."""
         cfg = self.config
         iters = max(cfg.max_iterations, 20)
+        q_last = self._good[-1][1]
         results = []
-        if self._good:
-            q_last = self._good[-1][1]
-            starts = []
-            for q_ref in [q_last] if q_pred is None else [q_pred, q_last]:
-                starts += chain_hypotheses(self.model, self.index, frame, self.intrinsics, q_ref,
-                                           n_keep=3)  # fmt: skip
-            for q in starts:  # the pelvis is held to its prediction (few points of its own)
-                results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
-                                        q_pred, max_iterations=iters,
-                                        q_anchor=self._anchor))  # fmt: skip
-            good = [r for r in results if self._ok(r, strict=True)]
-            if also is not None:
-                good.append(also)
-            if good:
-                return best_of(good), False, results
-        if also is not None:
-            return also, False, results
-        if self._good and self._failures < cfg.reinit_after_failures:
-            for q in local_hypotheses(self._good[-1][1], q_pred, frame.points, self.model):
+        starts = []
+        for q_ref in [q_pred, q_last]:
+            starts += chain_hypotheses(self.model, self.index, frame, self.intrinsics, q_ref,
+                                       n_keep=3)  # fmt: skip
+        for q in starts:  # the pelvis is held to its prediction (few points of its own)
+            results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
+                                    q_pred, max_iterations=iters,
+                                    q_anchor=self._anchor))  # fmt: skip
+        good = [r for r in results if self._ok(r, strict=True)]
+        if first_ok:
+            good.append(first)
+        if good:
+            return best_of(good), False, None
+        tried = self._shank_lost or self._any_shank_unread([first, *results])
+        if tried:
+            without_shank = self._fit_without_shank(frame, q_pred)
+            if without_shank is not None:
+                return first, False, without_shank
+        results = []
+        if self._failures < cfg.reinit_after_failures:
+            for q in local_hypotheses(q_last, q_pred, frame.points, self.model):
                 results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
                                         max_iterations=iters))  # fmt: skip
             good = [r for r in results if self._ok(r, strict=True)]
             if good:
-                return best_of(good), False, results
-        if smeared is not None:
-            return smeared, False, results
-        res = initialise(self.model, self.index, frame, cfg, self.intrinsics, up=self.up)
-        return res, True, results
+                return best_of(good), False, None
+        if self._limb_unread(first.stats):
+            res, from_global = first, False
+        else:
+            res, from_global = initialise(self.model, self.index, frame, cfg, self.intrinsics,
+                                          up=self.up), True  # fmt: skip
+        if (
+            not tried
+            and self._any_shank_unread(results)
+            and not self._ok(res, strict=True, pelvis_count=from_global)
+        ):
+            return res, from_global, self._fit_without_shank(frame, q_pred)
+        return res, from_global, None
+
+    def _any_shank_unread(self, fits: list[SolveResult]) -> bool:
+        return any(self._limb_unread(r.stats, SHANK) for r in fits)
 
     def _fit_without_shank(self, frame, q_pred) -> SolveResult | None:
         """The fit of a frame whose shank the depth image did not see (blurred by a fast
