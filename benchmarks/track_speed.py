@@ -17,6 +17,11 @@ Usage::
 
     .venv/bin/python benchmarks/track_speed.py [--motion flex90] [--seconds 3] [--fps 30]
         [--body medium] [--level clean] [--cpu 0] [--solvers lm,complex]
+
+The target (30 frames/s for the default solver, processing included) is the sensor's rate
+on clean frames. ``--level realistic`` runs the accuracy benchmark's realistic trial (15 Hz
+unless ``--fps``: motion smear, failed frames and their recovery) and says whether the
+default solver keeps up with that trial's own frame rate.
 """
 
 from __future__ import annotations
@@ -123,11 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--body", default="medium")
     ap.add_argument("--level", default="clean", choices=("clean", "realistic"))
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--fps", type=float, default=None, help="30 (clean) or 15 (realistic)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cpu", type=int, default=0)
     ap.add_argument("--solvers", default="lm,complex")
     args = ap.parse_args(argv)
+    if args.fps is None:
+        args.fps = 15.0 if args.level == "realistic" else 30.0  # track_accuracy.LEVEL_FPS
     note = _pin(args.cpu)
     print(f"track speed: {args.motion}/{args.body}/{args.level}, {args.seconds:g} s at "
           f"{args.fps:g} Hz; {note}")  # fmt: skip
@@ -160,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     target = rows[0]["fps"] >= 30.0
     print(f"target >= 30 frames/s for {rows[0]['solver']} (processing included): "
           f"{'met' if target else 'NOT met'}")  # fmt: skip
+    live = rows[0]["fps"] >= args.fps
+    print(f"keeps up with this trial's {args.fps:g} frames/s: {'yes' if live else 'no'}")
     return 0
 
 
