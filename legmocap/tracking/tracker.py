@@ -541,6 +541,7 @@ class Tracker:
         return res, from_global, None
 
     def _any_shank_unread(self, fits: list[SolveResult]) -> bool:
+        """Whether a fit had its shank more than ``max_limb_unread_fraction`` unread."""
         return any(self._limb_unread(r.stats, SHANK) for r in fits)
 
     def _fit_without_shank(self, frame, q_pred) -> SolveResult | None:
