@@ -107,6 +107,9 @@ def track(
 
 
 def _print_summaries(summaries: list) -> None:
+    from legmocap.models.articulated import SEGMENTS
+    from legmocap.pipeline.model_fit import PLACING_LANDMARKS
+
     for s in summaries:
         ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
         if s.no_shank:
@@ -119,3 +122,13 @@ def _print_summaries(summaries: list) -> None:
             f"{s.reinitialised}, failed {s.failed}, no data {s.no_data}{ankle} "
             f"({s.fps:.1f} frames/s)"
         )
+        for seg in s.poor_fit:
+            k = SEGMENTS.index(seg)
+            rest = ", ".join(f"{SEGMENTS[j]} {1e3 * s.segment_fit_m[j]:.1f}" for j in (1, 2, 3)
+                             if j != k)  # fmt: skip
+            click.echo(
+                f"warning: trial {s.name}: the {seg} fits at {1e3 * s.segment_fit_m[k]:.1f} mm"
+                f" RMS ({rest} mm): the model may be wrong there; check the scan and the"
+                f" landmarks that place the {seg} ({', '.join(PLACING_LANDMARKS[seg])})",
+                err=True,
+            )

@@ -155,6 +155,22 @@ class TrialResult:
         return self.tracked & ~np.asarray(self.segment_observed, bool)[:, 0]
 
     @property
+    def segment_fit_m(self) -> np.ndarray:
+        """(4,) each segment's median RMS residual (m) over the tracked frames where the
+        depth image saw it (NaN: never): how well the model's surface fits this trial."""
+        rms = np.asarray(self.segment_rmse_m, float)
+        seen = np.broadcast_to(self.tracked[:, None], rms.shape).copy()
+        if self.segment_observed is not None:
+            seen &= np.asarray(self.segment_observed, bool)
+        out = np.full(rms.shape[1], np.nan)
+        for k in range(rms.shape[1]):
+            v = rms[seen[:, k], k]
+            v = v[np.isfinite(v)]
+            if len(v):
+                out[k] = float(np.median(v))
+        return out
+
+    @property
     def markers_lab_m(self) -> np.ndarray:
         """(T, M, 3) markers in the lab frame."""
         return transform_points(np.asarray(self.T_lab_camera), self.markers_camera_m)

@@ -54,6 +54,7 @@ from legmocap.models.articulated import (
     unmeasured_angles,
     unmeasured_coordinates,
 )
+from legmocap.pipeline.model_fit import poorly_fitted
 
 __all__ = [
     "track_session",
@@ -87,6 +88,10 @@ class TrialSummary:
     no_ankle: int = 0  # tracked frames whose foot was not seen (no ankle angle)
     no_pelvis: int = 0  # tracked frames whose pelvis was not seen (held orientation)
     no_shank: int = 0  # tracked frames whose shank was not seen (no hip rotation, knee)
+    #: (4,) each segment's median RMS residual over its seen frames (m), and the leg
+    #: segments that fit far worse than the others (``model_fit.poorly_fitted``)
+    segment_fit_m: tuple[float, ...] = ()
+    poor_fit: tuple[str, ...] = ()
 
 
 def _utc_now() -> str:
@@ -532,6 +537,8 @@ def track_session(
                         no_ankle=int(np.sum(results[name].tracked & ~results[name].measured)),
                         no_pelvis=int(np.sum(results[name].pelvis_unseen)),
                         no_shank=int(np.sum(results[name].shank_unseen)),
+                        segment_fit_m=tuple(float(v) for v in results[name].segment_fit_m),
+                        poor_fit=poorly_fitted(results[name].segment_fit_m),
                     )
                 )
         provenance = {
