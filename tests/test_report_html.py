@@ -146,3 +146,29 @@ def test_report_counts_frames_without_the_ankle(tmp_path: Path) -> None:
     assert "the ankle not measured in 5" in page
     assert "the hip rotation and knee not measured in 2" in page
     assert "the pelvis not seen in 5" in page
+
+
+def test_report_shows_the_model_fit_and_warns_of_a_loose_segment(tmp_path: Path) -> None:
+    import dataclasses
+
+    from legmocap.formats.result_file import read_result, write_result
+    from legmocap.pipeline.report import make_report
+
+    compare_cli = _compare_cli()
+    t, ang = compare_cli.movement(40)
+    res = compare_cli.write_result(tmp_path / "r.h5", {"a": (t, ang)}, session="/none/s.h5")
+    result = read_result(res)
+    rms = np.tile([3.6e-3, 2.8e-3, 2.6e-3, 3.1e-3], (40, 1))
+    trial = dataclasses.replace(result.trials["a"], segment_rmse_m=rms,
+                                segment_observed=np.ones((40, 4), bool))  # fmt: skip
+    write_result(res, dataclasses.replace(result, trials={"a": trial}))
+    page = make_report(res, tmp_path / "good.html").read_text()
+    assert "pelvis 3.6, thigh 2.8, shank 2.6, foot 3.1" in page
+    assert "Warning:" not in page
+    loose = rms.copy()
+    loose[:, 3] = 7.0e-3
+    trial = dataclasses.replace(trial, segment_rmse_m=loose)
+    write_result(res, dataclasses.replace(result, trials={"a": trial}))
+    page = make_report(res, tmp_path / "loose.html").read_text()
+    assert "foot 7.0" in page
+    assert "the foot fits far worse" in page and "RANK, RANM, RHEE, RMT1, RMT5" in page

@@ -44,7 +44,9 @@ from legmocap.errors import AnalysisError, FormatError, LegmocapError
 from legmocap.formats.atomic import atomic_path, atomic_write_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
+from legmocap.models.articulated import SEGMENTS
 from legmocap.pipeline.compare import compare_trial, select_trial
+from legmocap.pipeline.model_fit import PLACING_LANDMARKS, poorly_fitted
 
 __all__ = ["make_report", "model_views", "STATUS_NAMES"]
 
@@ -181,6 +183,24 @@ def _own_cycle(times_s: np.ndarray, deg: dict[str, np.ndarray]) -> tuple[float, 
         return float(t[0]), float(t[-1]), "whole trial"
 
 
+def _model_fit_html(tr: Any) -> str:
+    """The segments' median RMS residual, with the warning of ``model_fit.poorly_fitted``."""
+    fit = tr.segment_fit_m
+    if not np.any(np.isfinite(fit)):
+        return ""
+    parts = ", ".join(
+        f"{seg} {1e3 * v:.1f}" for seg, v in zip(SEGMENTS, fit, strict=True) if np.isfinite(v)
+    )
+    out = f"<p>Model fit (median RMS residual where seen, mm): {parts}.</p>"
+    for seg in poorly_fitted(fit):
+        out += (
+            f"<p><strong>Warning:</strong> the {seg} fits far worse than the other leg "
+            "segments: the model may be wrong there; check the scan and the landmarks that "
+            f"place the {seg} ({', '.join(PLACING_LANDMARKS[seg])}).</p>"
+        )
+    return out
+
+
 def _trial_sections(
     result: Any,
     names: list[str],
@@ -225,7 +245,7 @@ def _trial_sections(
         summary = (
             f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised{no_ankle}, "
             f"{float(tr.times_s[-1] - tr.times_s[0]) if len(tr.times_s) else 0:.2f} s.</p>"
-        )
+        ) + _model_fit_html(tr)
         # ---- angles
         if n_tracked:
             if reference is not None:
