@@ -150,6 +150,7 @@ def test_describe(tmp_path) -> None:
     text = describe(path)
     assert "legmocap result" in text and "trial walk: 30 frames" in text
     assert "camera 0.900 m above" in text
+    assert "model fit (median RMS residual where seen, mm): pelvis " in text
 
 
 def test_invalid_results_are_not_written(tmp_path) -> None:

@@ -362,4 +362,10 @@ def describe(path: str | Path) -> str:
                 for i, a in enumerate(ANGLES)
             )
             lines.append(f"    angles (deg): {rng}")
+            fit = ", ".join(
+                f"{seg} {1e3 * v:.1f}"
+                for seg, v in zip(SEGMENTS, t.segment_fit_m, strict=True)
+                if np.isfinite(v)
+            )
+            lines.append(f"    model fit (median RMS residual where seen, mm): {fit}")
     return "\n".join(lines)
