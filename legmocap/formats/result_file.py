@@ -52,6 +52,7 @@ __all__ = [
     "write_result",
     "read_result",
     "describe",
+    "segment_fit_text",
 ]
 
 FORMAT_VERSION = 1
@@ -329,6 +330,16 @@ def read_result(path: str | Path) -> Result:
             raise FormatError(f"{path}: malformed result file ({exc})") from None
 
 
+def segment_fit_text(segment_fit_m: np.ndarray) -> str:
+    """``"pelvis 3.2, thigh 2.9, ..."``: ``TrialResult.segment_fit_m`` in mm, the segments
+    never seen left out."""
+    return ", ".join(
+        f"{seg} {1e3 * v:.1f}"
+        for seg, v in zip(SEGMENTS, segment_fit_m, strict=True)
+        if np.isfinite(v)
+    )
+
+
 def describe(path: str | Path) -> str:
     """A human-readable summary of a result file (several lines)."""
     path = Path(path)
@@ -362,10 +373,8 @@ def describe(path: str | Path) -> str:
                 for i, a in enumerate(ANGLES)
             )
             lines.append(f"    angles (deg): {rng}")
-            fit = ", ".join(
-                f"{seg} {1e3 * v:.1f}"
-                for seg, v in zip(SEGMENTS, t.segment_fit_m, strict=True)
-                if np.isfinite(v)
+            lines.append(
+                f"    model fit (median RMS residual where seen, mm): "
+                f"{segment_fit_text(t.segment_fit_m)}"
             )
-            lines.append(f"    model fit (median RMS residual where seen, mm): {fit}")
     return "\n".join(lines)

@@ -42,9 +42,9 @@ from legmocap.analysis.report import (
 )
 from legmocap.errors import AnalysisError, FormatError, LegmocapError
 from legmocap.formats.atomic import atomic_path, atomic_write_text
+from legmocap.formats.result_file import segment_fit_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
-from legmocap.models.articulated import SEGMENTS
 from legmocap.pipeline.compare import compare_trial, select_trial
 from legmocap.pipeline.model_fit import PLACING_LANDMARKS, poorly_fitted
 
@@ -188,10 +188,7 @@ def _model_fit_html(tr: Any) -> str:
     fit = tr.segment_fit_m
     if not np.any(np.isfinite(fit)):
         return ""
-    parts = ", ".join(
-        f"{seg} {1e3 * v:.1f}" for seg, v in zip(SEGMENTS, fit, strict=True) if np.isfinite(v)
-    )
-    out = f"<p>Model fit (median RMS residual where seen, mm): {parts}.</p>"
+    out = f"<p>Model fit (median RMS residual where seen, mm): {segment_fit_text(fit)}.</p>"
     for seg in poorly_fitted(fit):
         out += (
             f"<p><strong>Warning:</strong> the {seg} fits far worse than the other leg "
