@@ -4,8 +4,9 @@ Runs the simulated cases (thesis movement flex90, abduction, rotation, fast kick
 stepping; two body sizes) at the ``clean`` level (Kinect noise only, 30 Hz) and the
 ``realistic`` level (every effect on, 15 Hz), and prints per angle: RMS, mean difference, SD of
 difference, peak difference, Pearson r (degrees, raw per-frame angles of the tracked q), the
-landmark RMSE in mm and the fraction of frames tracked. ``--effects`` adds one line per realism
-effect (switched on alone on one case) saying what it costs.
+landmark RMSE in mm and the fraction of frames tracked, then a summary with one line per
+case. ``--effects`` adds one line per realism effect (switched on alone on one case) saying
+what it costs.
 
 Where the sensor's depth offset is simulated, the lab's calibration is too: ``calibrate-depth``
 on the background's wall at its distance rounded to the millimetre (the distance-dependent
@@ -486,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
                 if axis is not None:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
-                summary.append((r.name, print_case(r, level)))
+                summary.append((r, print_case(r, level)))
                 rms, mean = placement_floor(sc)
                 print("  placement floor (the model's landmarks moved with the true segments),"
                       " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
@@ -518,8 +519,26 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {eff:<22}" + "".join(f"{v:+7.2f}" for v in s[:, 0] - b[:, 0])
                   + f"  {r.landmark_rmse_mm:6.1f} mm {100 * r.tracked_fraction:5.1f} % "
                   f"(ankle {100 * r.ankle_fraction:5.1f} %)")  # fmt: skip
-    print("\nsummary: " + ", ".join(f"{n} {'ok' if ok else 'MISSED'}" for n, ok in summary))
+    if summary:
+        print_summary(summary)
     return 0
+
+
+def print_summary(summary: list[tuple[CaseResult, bool]]) -> None:
+    """One line per case: raw per-frame RMS and SD of the five angles (deg), landmark RMSE,
+    the fractions tracked and with the knee and ankle measured, the tracking CPU time,
+    and whether the case met its targets (raw or filtered, as in its own table)."""
+    print(
+        "\nsummary (raw per-frame, deg: RMS of hip flexion, adduction, rotation, knee, "
+        "ankle | their SD | landmark RMSE, tracked, knee and ankle measured, CPU ms a frame)"
+    )
+    for r, ok in summary:
+        s = angle_stats(r)
+        print(f"{r.name:<28}" + "".join(f"{v:6.2f}" for v in s[:, 0]) + " |"
+              + "".join(f"{v:5.1f}" for v in s[:, 2])
+              + f" | {r.landmark_rmse_mm:5.1f} mm {100 * r.tracked_fraction:5.1f} % "
+              f"k{100 * r.knee_fraction:5.1f} a{100 * r.ankle_fraction:5.1f} "
+              f"{r.ms_per_frame:6.1f} ms  {'met' if ok else 'MISSED'}")  # fmt: skip
 
 
 if __name__ == "__main__":
