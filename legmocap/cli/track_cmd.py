@@ -108,7 +108,7 @@ def track(
 
 def _print_summaries(summaries: list) -> None:
     from legmocap.models.articulated import SEGMENTS
-    from legmocap.pipeline.model_fit import PLACING_LANDMARKS
+    from legmocap.pipeline.model_fit import advice
 
     for s in summaries:
         ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
@@ -128,7 +128,6 @@ def _print_summaries(summaries: list) -> None:
                              if j != k)  # fmt: skip
             click.echo(
                 f"warning: trial {s.name}: the {seg} fits at {1e3 * s.segment_fit_m[k]:.1f} mm"
-                f" RMS ({rest} mm): the model may be wrong there; check the scan and the"
-                f" landmarks that place the {seg} ({', '.join(PLACING_LANDMARKS[seg])})",
+                f" RMS ({rest} mm): {advice(seg)}",
                 err=True,
             )

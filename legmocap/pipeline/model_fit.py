@@ -15,7 +15,13 @@ import numpy as np
 
 from legmocap.models.articulated import SEGMENTS
 
-__all__ = ["POOR_FIT_MIN_M", "POOR_FIT_FACTOR", "PLACING_LANDMARKS", "poorly_fitted"]
+__all__ = [
+    "POOR_FIT_MIN_M",
+    "POOR_FIT_FACTOR",
+    "PLACING_LANDMARKS",
+    "poorly_fitted",
+    "advice",
+]
 
 #: a leg segment fits poorly above this median RMS residual (m) ...
 POOR_FIT_MIN_M = 0.0045
@@ -45,3 +51,11 @@ def poorly_fitted(segment_fit_m: np.ndarray) -> tuple[str, ...]:
         if fit[k] > POOR_FIT_MIN_M and fit[k] > POOR_FIT_FACTOR * float(np.median(others)):
             out.append(SEGMENTS[k])
     return tuple(out)
+
+
+def advice(segment: str) -> str:
+    """What a user does about a poorly fitted leg segment (the warning's last clause)."""
+    return (
+        "the model may be wrong there; check the scan and the landmarks that place the "
+        f"{segment} ({', '.join(PLACING_LANDMARKS[segment])})"
+    )

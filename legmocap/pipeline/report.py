@@ -46,7 +46,7 @@ from legmocap.formats.result_file import segment_fit_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.pipeline.compare import compare_trial, select_trial
-from legmocap.pipeline.model_fit import PLACING_LANDMARKS, poorly_fitted
+from legmocap.pipeline.model_fit import advice, poorly_fitted
 
 __all__ = ["make_report", "model_views", "STATUS_NAMES"]
 
@@ -192,8 +192,7 @@ def _model_fit_html(tr: Any) -> str:
     for seg in poorly_fitted(fit):
         out += (
             f"<p><strong>Warning:</strong> the {seg} fits far worse than the other leg "
-            "segments: the model may be wrong there; check the scan and the landmarks that "
-            f"place the {seg} ({', '.join(PLACING_LANDMARKS[seg])}).</p>"
+            f"segments: {html.escape(advice(seg))}.</p>"
         )
     return out
 

@@ -25,6 +25,7 @@ import numpy as np
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.closest import ModelIndex
+from legmocap.tracking.kernels import CONFIRMED, FREE_SPACE, depth_test
 from legmocap.tracking.terms import FrameData
 
 __all__ = ["chain_hypotheses", "score_postures", "score_postures_reference"]
@@ -70,7 +71,6 @@ def _score_segment(R, t, p, nrm, depth, fg, fx, fy, cx, cy, counts):  # pragma: 
     # per posture a: the samples p (P, 3) moved by (R[a], t[a]); a camera-facing one is
     # confirmed (foreground within CONFIRM_M of its depth) or lies over free space (outside
     # the image, or background seen behind it); counts[a] += (confirmed, free, facing)
-    h, w = depth.shape
     for a in range(R.shape[0]):
         r = R[a]
         for j in range(p.shape[0]):
@@ -83,15 +83,10 @@ def _score_segment(R, t, p, nrm, depth, fg, fx, fy, cx, cy, counts):  # pragma: 
             if not (n0 * x0 + n1 * x1 + n2 * x2 < -0.2 * np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)):
                 continue
             counts[a, 2] += 1.0
-            z = max(x2, 1e-3)
-            u = int(np.rint(fx * x0 / z + cx))
-            v = int(np.rint(fy * x1 / z + cy))
-            if u < 0 or u >= w or v < 0 or v >= h or not x2 > 0.1:
-                counts[a, 1] += 1.0
-            elif fg[v, u]:
-                if abs(depth[v, u] - z) < CONFIRM_M:
-                    counts[a, 0] += 1.0
-            elif depth[v, u] > z + CONFIRM_M:
+            state, _ = depth_test(x0, x1, x2, depth, fg, fx, fy, cx, cy, CONFIRM_M, 0.1)
+            if state == CONFIRMED:
+                counts[a, 0] += 1.0
+            elif state == FREE_SPACE:
                 counts[a, 1] += 1.0
 
 

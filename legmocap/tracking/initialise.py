@@ -29,6 +29,7 @@ from legmocap.geometry.rotations import (
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
 from legmocap.tracking.chain import apply_increment
 from legmocap.tracking.closest import ModelIndex
+from legmocap.tracking.kernels import CONFIRMED, FREE_SPACE, depth_test
 from legmocap.tracking.lm import SolveResult, solve_lm
 from legmocap.tracking.terms import FrameData
 
@@ -207,7 +208,6 @@ def placement_score(
 def _placement_kernel(
     p, offsets, view, depth, fg, fx, fy, cx, cy, rounds, score, shift
 ):  # pragma: no cover - jitted
-    h, w = depth.shape
     for o in range(offsets.shape[0]):
         for r in range(rounds + 1):
             t0 = offsets[o, 0] + shift[o] * view[0]
@@ -216,18 +216,14 @@ def _placement_kernel(
             confirmed = free = on_fg = 0
             diff = 0.0
             for j in range(p.shape[0]):
-                z = max(p[j, 2] + t2, 1e-3)
-                u = int(np.rint(fx * (p[j, 0] + t0) / z + cx))
-                v = int(np.rint(fy * (p[j, 1] + t1) / z + cy))
-                if u < 0 or u >= w or v < 0 or v >= h:
+                state, d = depth_test(p[j, 0] + t0, p[j, 1] + t1, p[j, 2] + t2, depth, fg, fx,
+                                      fy, cx, cy, 0.05, -np.inf)  # fmt: skip
+                if state == FREE_SPACE:
                     free += 1
-                elif fg[v, u]:
+                elif state != 0:
                     on_fg += 1
-                    diff += depth[v, u] - z
-                    if abs(depth[v, u] - z) < 0.05:
-                        confirmed += 1
-                elif depth[v, u] > z + 0.05:
-                    free += 1
+                    diff += d
+                    confirmed += state == CONFIRMED
             if r < rounds:
                 shift[o] += diff / max(on_fg, 1)
             else:

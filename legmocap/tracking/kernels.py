@@ -20,11 +20,37 @@ __all__ = [
     "data_rows",
     "visibility_rows",
     "chain_poses_axes",
+    "depth_test",
     "ROBUST_KERNELS",
+    "CONFIRMED",
+    "ON_FOREGROUND",
+    "FREE_SPACE",
 ]
 
 #: robust kernels of the compiled data term, by code (``terms.robust_weights``'s names)
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey")
+
+#: what :func:`depth_test` finds at a point's pixel (0: background in front of the point)
+CONFIRMED, ON_FOREGROUND, FREE_SPACE = 1, 2, 3
+
+
+@numba.njit(cache=True, inline="always")
+def depth_test(x0, x1, x2, depth, fg, fx, fy, cx, cy, confirm_m, near_m):  # pragma: no cover
+    """A camera-frame point against the depth image (the hypothesis scores of the grid
+    search and of the global registration): ``(state, observed - model depth)``, state
+    CONFIRMED (a foreground pixel within ``confirm_m`` of the point's depth), ON_FOREGROUND
+    (a foreground pixel farther off), FREE_SPACE (outside the image, nearer than ``near_m``,
+    or background seen behind the point by more than ``confirm_m``) or 0. The depth is
+    clamped to 1 mm for the projection (pixel: nearest, ties to even)."""
+    z = max(x2, 1e-3)
+    u = int(np.rint(fx * x0 / z + cx))
+    v = int(np.rint(fy * x1 / z + cy))
+    if u < 0 or u >= depth.shape[1] or v < 0 or v >= depth.shape[0] or not x2 > near_m:
+        return FREE_SPACE, 0.0
+    d = depth[v, u] - z
+    if fg[v, u]:
+        return (CONFIRMED if abs(d) < confirm_m else ON_FOREGROUND), d
+    return (FREE_SPACE if d > confirm_m else 0), d
 
 
 class PackedIndex:
