@@ -1,7 +1,8 @@
 """Compiled inner loops of the articulated solver (numba): closest points over all segments,
 the chain's poses and joint axes, the model samples the camera sees, the data-to-model and
 visibility rows' normal equations (through per-segment moments, see :func:`data_rows`) and
-the silhouette term's nearest foreground pixels. ``tests/test_tracking_kernels.py`` checks
+the silhouette term's nearest foreground pixels, and the depth test of the search
+hypotheses' image scores (:func:`depth_test`). ``tests/test_tracking_kernels.py`` checks
 each against a numpy statement of it (the chain against ``chain.chain_state_reference``,
 the rows against the chain's Jacobian); the nearest pixels are tested against brute force."""
 
