@@ -1,10 +1,11 @@
 """Compiled inner loops of the articulated solver (numba): closest points over all segments,
 the chain's poses and joint axes, the model samples the camera sees, the data-to-model and
-visibility rows' normal equations (through per-segment moments, see :func:`data_rows`) and
-the silhouette term's nearest foreground pixels, and the depth test of the search
-hypotheses' image scores (:func:`depth_test`). ``tests/test_tracking_kernels.py`` checks
-each against a numpy statement of it (the chain against ``chain.chain_state_reference``,
-the rows against the chain's Jacobian); the nearest pixels are tested against brute force."""
+visibility rows' normal equations (through per-segment moments, see :func:`data_rows`), the
+silhouette term's nearest foreground pixels, and the depth test of the search hypotheses'
+image scores (:func:`depth_test`, checked through those scores' tests).
+``tests/test_tracking_kernels.py`` checks the others against a numpy statement of each (the
+chain against ``chain.chain_state_reference``, the rows against the chain's Jacobian); the
+nearest pixels are tested against brute force."""
 
 from __future__ import annotations
 
