@@ -356,6 +356,14 @@ class TrackConfig:
         ge=0,
         le=1,
     )
+    max_tight_foot_unread_fraction: float = _opt(
+        0.6,
+        "a foot more than max_foot_unread_fraction unread still measures the ankle when at "
+        "most this fraction of it is unread and its fit is tight (RMS <= 5 mm, 70 % of its "
+        "readable model points confirmed); at or below max_foot_unread_fraction: off",
+        ge=0,
+        le=1,
+    )
     max_limb_unread_fraction: float = _opt(
         0.75,
         "a frame fails when more of the thigh's or shank's camera-facing model points than "

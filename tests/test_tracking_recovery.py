@@ -265,3 +265,27 @@ def test_a_leg_segment_fitting_much_looser_than_recently_fails(leg):
     # and a sequence of good frames builds the history and passes it
     fits, _ = track(model, dense, np.arange(8) / 30, noise_m=0.002, seed=4)
     assert all(f.status == "tracked" for f in fits)
+
+
+def test_a_partly_blurred_foot_is_seen_only_when_it_fits_tightly(leg):
+    """The ankle is measured with up to 40 % of the foot unread; from there to
+    max_tight_foot_unread_fraction (60 %) only when what was read fits tightly (RMS <= 5 mm,
+    coverage >= 0.7); beyond, never. An untested foot (no depth image) stays seen."""
+    model, _ = leg
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+
+    def stats(unread, rms_mm=3.5, coverage=0.8, tested=60):
+        return FitStats(0.003, 0.8, np.array([3.0, 3.0, 3.0, rms_mm]) * 1e-3, np.full(4, 50),
+                        segment_coverage=np.array([np.nan, 0.8, 0.8, coverage]),
+                        segment_tested=np.full(4, tested),
+                        segment_unread=np.array([0.0, 0.1, 0.1, unread]))  # fmt: skip
+
+    assert tracker._foot_seen(stats(0.35, rms_mm=7.0, coverage=0.5))  # little blur: as before
+    assert tracker._foot_seen(stats(0.55))
+    assert not tracker._foot_seen(stats(0.55, rms_mm=5.5))
+    assert not tracker._foot_seen(stats(0.55, coverage=0.65))
+    assert not tracker._foot_seen(stats(0.65))
+    assert tracker._foot_seen(stats(np.nan))
+    assert not tracker._foot_seen(stats(0.1, tested=10))  # too few of its points testable
+    strict = Tracker(model, TrackConfig(max_tight_foot_unread_fraction=0.4), INTRINSICS)
+    assert not strict._foot_seen(stats(0.55))

@@ -23,7 +23,8 @@
   that failed with its thigh or shank on pixels without a reading (a smeared limb) the
   global registration is not tried (seconds; no pose far from the prediction shows it);
 * a foot the depth image did not see (``max_foot_unread_fraction``: blurred by a fast
-  swing) fails nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
+  swing; up to ``max_tight_foot_unread_fraction`` when what is left fits tightly) fails
+  nothing: the frame is tracked and ``FrameFit.segment_observed[3]`` says that
   its ankle was not measured;
 * a frame that still fails with its shank on pixels without a reading is fitted again
   without the shank and foot (``fit_thigh_without_shank``): tracked with the hip flexion
@@ -90,6 +91,11 @@ COVERAGE_DROP = 0.25
 #: 15 Hz: a swing frame with the shank at 6.9 mm against 2.3-2.9 was kept 50 mm wrong)
 SEGMENT_RMSE_FACTOR = 2.0
 SEGMENT_RMSE_SLACK_M = 0.001
+#: a foot between max_foot_unread_fraction and max_tight_foot_unread_fraction unread is seen
+#: when its fit is this tight: RMS (m) at most, coverage at least (realistic gait and kick at
+#: 15 Hz, 14 trials: 21 such frames, ankle RMS 2.5 deg, none above 5; docs/tracking.md)
+TIGHT_FOOT_RMSE_M = 0.005
+TIGHT_FOOT_COVERAGE = 0.7
 #: the thigh's and the shank's entries of the per-segment statistics
 THIGH, SHANK = slice(1, 2), slice(2, 3)
 
@@ -325,14 +331,29 @@ class Tracker:
         """Whether the depth image saw the foot: it could test MIN_TESTED of its model points
         and at most ``max_foot_unread_fraction`` of them project onto pixels without a
         reading (realistic gait at 15 Hz, four seeds: the ankle 5-38 deg off on frames above
-        0.4; below, the medium body's within 4 deg; docs/tracking.md), and (``q`` given) its
+        0.4; below, the medium body's within 4 deg; docs/tracking.md), or up to
+        ``max_tight_foot_unread_fraction`` with a tight fit (:meth:`_foot_tight`), and
+        (``q`` given) its
         fit did not turn the ankle faster than ``max_ankle_speed_deg_s`` (plus
         ANKLE_SLACK_DEG) since the last frame whose ankle was measured (a foot fitted to a
         few of its points: realistic rotation, small body, seed 2, 30-50 deg off)."""
         unread = float(np.asarray(s.segment_unread, float)[3])
-        if bool(s.segment_unobserved[3]) or unread > self.config.max_foot_unread_fraction:
+        blurred = unread > self.config.max_foot_unread_fraction  # False when NaN (untested)
+        if bool(s.segment_unobserved[3]) or (blurred and not self._foot_tight(s, unread)):
             return False
         return q is None or self._ankle_plausible(q)
+
+    def _foot_tight(self, s: FitStats, unread: float) -> bool:
+        """Whether a foot partly blurred (at most ``max_tight_foot_unread_fraction`` of its
+        camera-facing model points unread) fits its readable core tightly enough to
+        measure the ankle: RMS <= TIGHT_FOOT_RMSE_M and coverage >= TIGHT_FOOT_COVERAGE."""
+        rms = float(np.asarray(s.segment_rmse_m, float)[3])
+        coverage = float(np.asarray(s.segment_coverage, float)[3])
+        return bool(
+            unread <= self.config.max_tight_foot_unread_fraction
+            and rms <= TIGHT_FOOT_RMSE_M
+            and coverage >= TIGHT_FOOT_COVERAGE
+        )
 
     def _ankle_plausible(self, q: np.ndarray) -> bool:
         if self._ankle_ref is None or self.config.max_ankle_speed_deg_s <= 0:
