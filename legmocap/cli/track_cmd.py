@@ -108,6 +108,7 @@ def track(
 
 def _print_summaries(summaries: list) -> None:
     from legmocap.models.articulated import SEGMENTS
+    from legmocap.pipeline.filter_check import advice_text
     from legmocap.pipeline.model_fit import advice
 
     for s in summaries:
@@ -131,3 +132,6 @@ def _print_summaries(summaries: list) -> None:
                 f" RMS ({rest} mm): {advice(seg)}",
                 err=True,
             )
+        if s.cutoff_advice:
+            click.echo(f"warning: trial {s.name}: {advice_text(s.cutoff_advice, s.cutoff_hz)}",
+                       err=True)  # fmt: skip

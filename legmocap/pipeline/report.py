@@ -46,6 +46,7 @@ from legmocap.formats.result_file import segment_fit_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.pipeline.compare import compare_trial, select_trial
+from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
 from legmocap.pipeline.model_fit import advice, poorly_fitted
 
 __all__ = ["make_report", "model_views", "STATUS_NAMES"]
@@ -197,6 +198,17 @@ def _model_fit_html(tr: Any) -> str:
     return out
 
 
+def _cutoff_html(tr: Any, track_cfg: Mapping[str, Any]) -> str:
+    """The warning of ``filter_check`` when the trial's low-pass distorts an angle."""
+    cutoff = track_cfg.get("filter_cutoff_hz")
+    if not isinstance(cutoff, int | float) or not np.any(np.isfinite(tr.angles_rad_raw)):
+        return ""
+    found = trial_cutoff_advice(tr, float(cutoff), int(track_cfg.get("filter_order", 2)))
+    if not found:
+        return ""
+    return f"<p><strong>Warning:</strong> {html.escape(advice_text(found, float(cutoff)))}.</p>"
+
+
 def _trial_sections(
     result: Any,
     names: list[str],
@@ -242,6 +254,7 @@ def _trial_sections(
             f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised{no_ankle}, "
             f"{float(tr.times_s[-1] - tr.times_s[0]) if len(tr.times_s) else 0:.2f} s.</p>"
         ) + _model_fit_html(tr)
+        summary += _cutoff_html(tr, track_cfg)
         # ---- angles
         if n_tracked:
             if reference is not None:

@@ -42,6 +42,7 @@ from legmocap.formats.atomic import atomic_path
 from legmocap.formats.hashing import file_sha256
 from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
 from legmocap.kinematics.angles import angles_from_landmarks
+from legmocap.kinematics.cutoff import CutoffAdvice
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.models.articulated import (
     ANKLE_COORDINATE,
@@ -54,6 +55,7 @@ from legmocap.models.articulated import (
     unmeasured_angles,
     unmeasured_coordinates,
 )
+from legmocap.pipeline.filter_check import trial_cutoff_advice
 from legmocap.pipeline.model_fit import poorly_fitted
 
 __all__ = [
@@ -92,6 +94,9 @@ class TrialSummary:
     #: segments that fit far worse than the others (``model_fit.poorly_fitted``)
     segment_fit_m: tuple[float, ...] = ()
     poor_fit: tuple[str, ...] = ()
+    #: the angles the low-pass distorts (``filter_check.trial_cutoff_advice``) and its cut-off
+    cutoff_advice: tuple[CutoffAdvice, ...] = ()
+    cutoff_hz: float = float("nan")
 
 
 def _utc_now() -> str:
@@ -524,7 +529,7 @@ def track_session(
             )
             trial_notes[name] = tnotes
             if summaries is not None:
-                c = results[name].status_counts()
+                c, tc = results[name].status_counts(), config.track
                 summaries.append(
                     TrialSummary(
                         name=name,
@@ -539,6 +544,10 @@ def track_session(
                         no_shank=int(np.sum(results[name].shank_unseen)),
                         segment_fit_m=tuple(float(v) for v in results[name].segment_fit_m),
                         poor_fit=poorly_fitted(results[name].segment_fit_m),
+                        cutoff_advice=trial_cutoff_advice(
+                            results[name], tc.filter_cutoff_hz, tc.filter_order
+                        ),  # fmt: skip
+                        cutoff_hz=tc.filter_cutoff_hz,
                     )
                 )
         provenance = {
