@@ -334,3 +334,41 @@ def test_cli_tracks_with_the_real_tracker(files, tmp_path) -> None:
     # the last fit tried, failed frames too: they say why a frame failed)
     assert tiny.segment_inliers.shape == tiny.segment_coverage.shape == (2, 4)
     assert tiny.segment_inliers[:, 1].min() > 0 and np.isfinite(tiny.segment_coverage[:, 1]).all()
+
+
+def test_refilter_equals_tracking_with_that_cutoff(files, reference, tmp_path) -> None:
+    """``legmocap refilter`` at 5 Hz writes what tracking with a 5 Hz cut-off writes (every
+    trial array equal), leaves its input as it was and records where it came from."""
+    from legmocap.cli.main import cli
+    from legmocap.formats.hashing import file_sha256
+
+    five = dataclasses.replace(CONFIG, track=dataclasses.replace(CONFIG.track,
+                                                                 filter_cutoff_hz=5.0))  # fmt: skip
+    tracked = read_result(_run(files, tmp_path / "five.h5", config=five))
+    source = tmp_path / "two.h5"
+    _run(files, source)
+    before = file_sha256(source)
+    out = tmp_path / "refiltered.h5"
+    res = CliRunner().invoke(cli, ["refilter", str(source), "--cutoff", "5", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "trial walk: low-passed at 5 Hz" in res.output and f"wrote {out}" in res.output
+    refiltered = read_result(out)
+    _equal(refiltered, tracked)
+    assert not np.allclose(refiltered.trials["walk"].angles_rad, reference[0].trials["walk"]
+                           .angles_rad, equal_nan=True)  # fmt: skip
+    assert refiltered.config["track"]["filter_cutoff_hz"] == 5.0
+    assert refiltered.provenance["config_hash"] == tracked.provenance["config_hash"]
+    prov = refiltered.provenance["refiltered"]
+    assert prov["from_sha256"] == before and prov["previous_cutoff_hz"] == 2.0
+    assert file_sha256(source) == before
+    for args in (
+        [str(source), "--cutoff", "5", "-o", str(source)],  # would replace its input
+        [str(tmp_path / "missing.h5"), "--cutoff", "5", "-o", str(tmp_path / "x.h5")],
+        [str(source), "--cutoff", "5", "-o", str(tmp_path / "no" / "x.h5")],
+    ):
+        res = CliRunner().invoke(cli, ["refilter", *args])
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("legmocap: error")
+    assert not (tmp_path / "x.h5").exists()
+    res = CliRunner().invoke(cli, ["refilter", str(source), "--cutoff", "0", "-o", str(out)])
+    assert res.exit_code == 2  # click's usage error

@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "report": "legmocap.cli.report_cmd:report",
     "batch": "legmocap.cli.batch_cmd:batch",
     "model": "legmocap.cli.model_cmd:model",
+    "refilter": "legmocap.cli.refilter_cmd:refilter",
     "scan": "legmocap.cli.scan_cmd:scan",
     "track": "legmocap.cli.track_cmd:track",
 }

@@ -44,6 +44,6 @@ def advice_text(advice: tuple[CutoffAdvice, ...], cutoff_hz: float) -> str:
     return (
         f"the {cutoff_hz:g} Hz low-pass changes {worst}: the movement is faster than the "
         f"cut-off passes; residual analysis (Winter 2009) suggests about {suggested:.1f} Hz "
-        f"(track again with filter_cutoff_hz in the [track] table of a --config file; the "
-        f"raw angles are in the result file, angles_rad_raw)"
+        f"(`legmocap refilter RESULT --cutoff {suggested:.1f} -o NEW.h5` filters the raw "
+        f"coordinates again without tracking)"
     )

@@ -22,6 +22,7 @@ initial_q); a tracker whose state cannot be saved restarts an interrupted trial.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import pickle
@@ -45,9 +46,7 @@ from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.cutoff import CutoffAdvice
 from legmocap.kinematics.filtering import filter_coordinates
 from legmocap.models.articulated import (
-    ANKLE_COORDINATE,
     COORDINATE_NAMES,
-    KNEE_COORDINATE,
     N_COORDINATES,
     ArticulatedModel,
     forward_kinematics,
@@ -306,65 +305,102 @@ def _finish_trial(
     notes: dict,
 ) -> TrialResult:
     q = arrays["q"]
-    steps = np.diff(times_s)
-    fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
+    nan = np.full(q.shape, np.nan)
+    raw = TrialResult(
+        name=name,
+        times_s=np.asarray(times_s, float),
+        status=arrays["status"].astype(np.int8),
+        q=q,
+        q_filtered=nan,
+        poses_camera=np.full((len(q), 4, 4, 4), np.nan),
+        marker_names=model.marker_names,
+        markers_camera_m=np.full((len(q), len(model.marker_names), 3), np.nan),
+        angles_rad_raw=np.full((len(q), 5), np.nan),
+        angles_rad=np.full((len(q), 5), np.nan),
+        rmse_m=arrays["rmse_m"],
+        inlier_ratio=arrays["inlier_ratio"],
+        iterations=arrays["iterations"],
+        converged=arrays["converged"],
+        segment_rmse_m=arrays["segment_rmse_m"],
+        segment_inliers=arrays["segment_inliers"],
+        segment_coverage=arrays["segment_coverage"],
+        segment_observed=arrays["segment_observed"],
+    )
     tc = config.track
-    tracked = np.isin(arrays["status"], (STATUS_CODES["tracked"], STATUS_CODES["reinitialised"]))
-    # a tracked frame whose foot (shank) the depth image did not see: no ankle (no hip
-    # rotation, knee and ankle); the chain's prediction carries them, not a measurement
-    gaps = {c: tracked & g for c, g in unmeasured_coordinates(arrays["segment_observed"]).items()}
-    q_f = q.copy()
-    if np.isfinite(q).all(axis=1).any() and tc.filter_cutoff_hz < fs / 2:
-        q_f = filter_coordinates(q, fs, tc.filter_cutoff_hz, tc.filter_order, times_s=times_s,
-                                 column_gaps=gaps)  # fmt: skip
-    elif np.isfinite(q).any():
-        notes["filter"] = f"not filtered: cut-off {tc.filter_cutoff_hz} Hz >= Nyquist {fs / 2}"
-    _, names, _, angles_raw = kinematics_from_q(model, q)
-    poses, names, markers, angles = kinematics_from_q(model, q_f)
-    no_angle = tracked[:, None] & unmeasured_angles(arrays["segment_observed"])
-    angles_raw[no_angle] = np.nan
-    angles[no_angle] = np.nan
-    foot_unseen = gaps[ANKLE_COORDINATE] & ~gaps[KNEE_COORDINATE]
-    shank_unseen = gaps[KNEE_COORDINATE]
+    out = filter_trial(raw, model, tc.filter_cutoff_hz, tc.filter_order, floor_plane,
+                       config.export.lab_frame_frames, notes, fps=fps)  # fmt: skip
+    foot_unseen = out.tracked & ~out.measured & ~out.shank_unseen
     if foot_unseen.any():
         notes["ankle"] = (f"{int(foot_unseen.sum())} tracked frames without the ankle "
                           "(foot not seen)")  # fmt: skip
-    if shank_unseen.any():
-        notes["shank"] = (f"{int(shank_unseen.sum())} tracked frames without hip rotation, "
-                          "knee and ankle (shank not seen)")  # fmt: skip
+    if out.shank_unseen.any():
+        notes["shank"] = (f"{int(out.shank_unseen.sum())} tracked frames without hip "
+                          "rotation, knee and ankle (shank not seen)")  # fmt: skip
+    return out
+
+
+def filter_trial(
+    trial: TrialResult,
+    model: ArticulatedModel,
+    cutoff_hz: float,
+    order: int,
+    floor_plane: np.ndarray,
+    lab_frame_frames: int,
+    notes: dict | None = None,
+    fps: float | None = None,
+) -> TrialResult:
+    """The trial with everything that follows from its raw q recomputed: q low-passed
+    (``filter_coordinates`` at ``cutoff_hz``, ``order`` per pass; the ankle, hip rotation
+    and knee in runs of their own where the foot or shank was not seen), the segment poses,
+    markers and angles (raw and filtered, NaN where not measured) and the lab frame
+    (``lab_frame_from_tracking`` over the first ``lab_frame_frames`` tracked frames).
+
+    ``legmocap track`` calls it once per trial, ``legmocap refilter`` again with another
+    cut-off. notes : filled with "filter" (when not filtered) and "lab_frame"; fps : the
+    rate when the times have fewer than two frames."""
+    notes = {} if notes is None else notes
+    q, times_s = trial.q, np.asarray(trial.times_s, float)
+    steps = np.diff(times_s)
+    fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
+    tracked = trial.tracked
+    observed = trial.segment_observed
+    if observed is None:
+        observed = np.ones((len(q), 4), bool)
+    # a tracked frame whose foot (shank) the depth image did not see: no ankle (no hip
+    # rotation, knee and ankle); the chain's prediction carries them, not a measurement
+    gaps = {c: tracked & g for c, g in unmeasured_coordinates(observed).items()}
+    q_f = q.copy()
+    if np.isfinite(q).all(axis=1).any() and fs is not None and cutoff_hz < fs / 2:
+        q_f = filter_coordinates(q, fs, cutoff_hz, order, times_s=times_s, column_gaps=gaps)
+    elif np.isfinite(q).any():
+        notes["filter"] = f"not filtered: cut-off {cutoff_hz} Hz >= Nyquist {(fs or 0) / 2}"
+    _, _, _, angles_raw = kinematics_from_q(model, q)
+    poses, names, markers, angles = kinematics_from_q(model, q_f)
+    no_angle = tracked[:, None] & unmeasured_angles(observed)
+    angles_raw[no_angle] = np.nan
+    angles[no_angle] = np.nan
     T_lab_camera = np.eye(4)
     try:
         from legmocap.kinematics.lab_frame import lab_frame_from_tracking
 
         T_lab_camera = lab_frame_from_tracking(
-            floor_plane, poses, tracked, n_frames=config.export.lab_frame_frames
+            floor_plane, poses, tracked, n_frames=lab_frame_frames
         )
         notes["lab_frame"] = "lab_frame_from_tracking"
     except ImportError:  # pragma: no cover - until the lab frame module exists
         notes["lab_frame"] = "identity (legmocap.kinematics.lab_frame not available)"
     except LegmocapError as exc:
         notes["lab_frame"] = f"identity ({exc})"
-        log.warning("trial %s: %s", name, exc)
-    return TrialResult(
-        name=name,
-        times_s=np.asarray(times_s, float),
-        status=arrays["status"].astype(np.int8),
-        q=q,
+        log.warning("trial %s: %s", trial.name, exc)
+    return dataclasses.replace(
+        trial,
         q_filtered=q_f,
         poses_camera=poses,
         marker_names=names,
         markers_camera_m=markers,
         angles_rad_raw=angles_raw,
         angles_rad=angles,
-        rmse_m=arrays["rmse_m"],
-        inlier_ratio=arrays["inlier_ratio"],
-        iterations=arrays["iterations"],
-        converged=arrays["converged"],
-        segment_rmse_m=arrays["segment_rmse_m"],
         T_lab_camera=T_lab_camera,
-        segment_inliers=arrays["segment_inliers"],
-        segment_coverage=arrays["segment_coverage"],
-        segment_observed=arrays["segment_observed"],
     )
 
 
