@@ -57,7 +57,7 @@ def test_track_and_report_print_the_warning_with_the_suggested_cutoff(capsys):
     _print_summaries([summary])
     err = capsys.readouterr().err
     assert "warning: trial gait: the 2 Hz low-pass changes knee flexion by 5.2 deg RMS" in err
-    assert "suggests about 4.6 Hz" in err and "filter_cutoff_hz" in err
+    assert "suggests about 4.6 Hz" in err and "legmocap refilter RESULT --cutoff 4.6" in err
     _print_summaries([dataclasses.replace(summary, cutoff_advice=())])
     assert "warning" not in capsys.readouterr().err
     html = _cutoff_html(_tracked(_angles(FAST)), {"filter_cutoff_hz": 2.0, "filter_order": 2})
