@@ -39,7 +39,6 @@ __all__ = [
     "CutoffAdvice",
     "residuals",
     "residual_cutoff",
-    "noise_cutoff",
     "cutoff_advice",
 ]
 
@@ -93,31 +92,34 @@ def residual_cutoff(
 ) -> tuple[float, float]:
     """(suggested cut-off Hz, noise RMS estimate) of one trajectory x (T,) by residual
     analysis (module docstring); (NaN, NaN) with fewer than MIN_SAMPLES finite samples."""
-    x = np.asarray(x, float)
-    nyquist = 0.5 * fs_hz
-    if np.sum(np.isfinite(x)) < MIN_SAMPLES:
+    cutoffs, r = _residual_curve(x, fs_hz, order, times_s)
+    noise = _noise_line(cutoffs, r, fs_hz)
+    if not np.isfinite(noise):
         return float("nan"), float("nan")
-    cutoffs = np.arange(STEP_HZ, 0.96 * nyquist, STEP_HZ)
-    r = residuals(x, fs_hz, cutoffs, order, times_s)
-    band = (cutoffs >= NOISE_BAND[0] * nyquist) & (cutoffs <= NOISE_BAND[1] * nyquist)
-    band &= np.isfinite(r)
-    if band.sum() < 2:
-        return float("nan"), float("nan")
-    _, noise = np.polyfit(cutoffs[band], r[band], 1)
-    noise = max(float(noise), 0.0)
     return _crossing(cutoffs, r, noise), noise
 
 
-def noise_cutoff(
-    x: np.ndarray,
-    fs_hz: float,
-    noise_deg: float,
-    order: int = 2,
-    times_s: np.ndarray | None = None,
-) -> float:
-    """The lowest cut-off (Hz) whose residual has fallen to ``noise_deg``."""
+def _residual_curve(
+    x: np.ndarray, fs_hz: float, order: int, times_s: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The cut-offs tried (STEP_HZ up to 0.96 x Nyquist) and x's residual at each (NaN
+    everywhere with fewer than MIN_SAMPLES finite samples)."""
+    x = np.asarray(x, float)
     cutoffs = np.arange(STEP_HZ, 0.96 * 0.5 * fs_hz, STEP_HZ)
-    return _crossing(cutoffs, residuals(x, fs_hz, cutoffs, order, times_s), noise_deg)
+    if np.sum(np.isfinite(x)) < MIN_SAMPLES:
+        return cutoffs, np.full(len(cutoffs), np.nan)
+    return cutoffs, residuals(x, fs_hz, cutoffs, order, times_s)
+
+
+def _noise_line(cutoffs: np.ndarray, r: np.ndarray, fs_hz: float) -> float:
+    """The intercept at 0 Hz of the line fitted to the residual over NOISE_BAND (NaN when
+    fewer than two residuals lie there)."""
+    nyquist = 0.5 * fs_hz
+    band = (cutoffs >= NOISE_BAND[0] * nyquist) & (cutoffs <= NOISE_BAND[1] * nyquist)
+    band &= np.isfinite(r)
+    if band.sum() < 2:
+        return float("nan")
+    return max(float(np.polyfit(cutoffs[band], r[band], 1)[1]), 0.0)
 
 
 def _crossing(cutoffs: np.ndarray, r: np.ndarray, level: float) -> float:
@@ -146,15 +148,18 @@ def cutoff_advice(
     angles_deg = np.asarray(angles_deg, float)
     if not 0 < cutoff_hz < 0.5 * fs_hz:
         return ()
-    own = [residual_cutoff(angles_deg[:, k], fs_hz, order, times_s)[1] for k in range(len(names))]
-    typical = float(np.nanmedian(own)) if np.any(np.isfinite(own)) else float("nan")
+    curves = [_residual_curve(angles_deg[:, k], fs_hz, order, times_s) for k in range(len(names))]
+    own = np.array([_noise_line(c, r, fs_hz) for c, r in curves])
+    if not np.any(np.isfinite(own)):
+        return ()
+    typical = float(np.nanmedian(own))
     out = []
     for k, name in enumerate(names):
-        x = angles_deg[:, k]
         if not np.isfinite(own[k]):
             continue
-        noise = min(own[k], typical)
-        suggested = noise_cutoff(x, fs_hz, noise, order, times_s)
+        noise = min(float(own[k]), typical)
+        suggested = _crossing(*curves[k], noise)
+        x = angles_deg[:, k]
         change = float(residuals(x, fs_hz, np.array([cutoff_hz]), order, times_s)[0])
         if (
             change > SIGNAL_FACTOR * noise

@@ -305,13 +305,12 @@ def _finish_trial(
     notes: dict,
 ) -> TrialResult:
     q = arrays["q"]
-    nan = np.full(q.shape, np.nan)
-    raw = TrialResult(
+    raw = TrialResult(  # what follows from q is filled in by filter_trial
         name=name,
         times_s=np.asarray(times_s, float),
         status=arrays["status"].astype(np.int8),
         q=q,
-        q_filtered=nan,
+        q_filtered=np.full(q.shape, np.nan),
         poses_camera=np.full((len(q), 4, 4, 4), np.nan),
         marker_names=model.marker_names,
         markers_camera_m=np.full((len(q), len(model.marker_names), 3), np.nan),
