@@ -60,6 +60,13 @@ _MOTIONS = ("flex90", "abduction", "rotation", "kick", "gait", "stand", "still")
     help="Also record a scan: N frames of a camera circling the subject.",
 )
 @click.option("--no-scan", is_flag=True, help="Do not simulate the static scan.")
+@click.option(
+    "--camera", type=click.Tuple([float, float, float, float]), default=None,
+    metavar="RIGHT HEIGHT FORWARD TILT",
+    help="The sensor's place: metres to the right of the subject's midline, height above "
+    "the floor, forward of the subject (negative: behind), downward tilt in deg "
+    "(default 1.6 0.75 0.15 5: the protocol's 1.5 m to the right).",
+)  # fmt: skip
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
 @click.pass_context
 def simulate(
@@ -73,6 +80,7 @@ def simulate(
     folders: bool,
     scan_frames: int,
     no_scan: bool,
+    camera: tuple[float, float, float, float] | None,
     seed: int,
 ) -> None:
     """Simulate a session (background + one trial per --motion), the static scan
@@ -91,6 +99,7 @@ def simulate(
         folders=folders,
         scan_recording_frames=scan_frames,
         scan=not no_scan,
+        camera=camera,
     )
     quiet = ctx.obj.get("quiet", False)
     bar = {"stage": None, "bar": None}

@@ -135,3 +135,5 @@ def _print_summaries(summaries: list) -> None:
         if s.cutoff_advice:
             click.echo(f"warning: trial {s.name}: {advice_text(s.cutoff_advice, s.cutoff_hz)}",
                        err=True)  # fmt: skip
+        for text in s.placement_warnings:
+            click.echo(f"warning: trial {s.name}: {text}", err=True)

@@ -48,6 +48,7 @@ from legmocap.kinematics.landmarks import ANGLES
 from legmocap.pipeline.compare import compare_trial, select_trial
 from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
 from legmocap.pipeline.model_fit import advice, poorly_fitted
+from legmocap.pipeline.placement_check import placement_text, placement_warnings, trial_placement
 
 __all__ = ["make_report", "model_views", "STATUS_NAMES"]
 
@@ -209,6 +210,17 @@ def _cutoff_html(tr: Any, track_cfg: Mapping[str, Any]) -> str:
     return f"<p><strong>Warning:</strong> {html.escape(advice_text(found, float(cutoff)))}.</p>"
 
 
+def _placement_html(tr: Any) -> str:
+    """Where the sensor stood (``placement_check``), with its warnings."""
+    placed = trial_placement(tr)
+    if placed is None:
+        return ""
+    out = f"<p>Sensor: {html.escape(placement_text(placed))}.</p>"
+    for text in placement_warnings(placed):
+        out += f"<p><strong>Warning:</strong> {html.escape(text)}.</p>"
+    return out
+
+
 def _trial_sections(
     result: Any,
     names: list[str],
@@ -254,7 +266,7 @@ def _trial_sections(
             f"<p>{len(tr.times_s)} frames, {n_tracked} tracked or re-initialised{no_ankle}, "
             f"{float(tr.times_s[-1] - tr.times_s[0]) if len(tr.times_s) else 0:.2f} s.</p>"
         ) + _model_fit_html(tr)
-        summary += _cutoff_html(tr, track_cfg)
+        summary += _cutoff_html(tr, track_cfg) + _placement_html(tr)
         # ---- angles
         if n_tracked:
             if reference is not None:

@@ -30,6 +30,7 @@ from legmocap.formats.sim_truth import ScanTruth, write_scan_truth, write_trial_
 from legmocap.simulate.body import build_body
 from legmocap.simulate.effects import LEVELS, SimEffects, effects_preset
 from legmocap.simulate.motions import get_motion
+from legmocap.simulate.render import default_camera_pose
 from legmocap.simulate.simulator import TrialSimulator, simulated_sensor
 
 __all__ = ["SimulationRequest", "SimulationOutput", "simulate_session"]
@@ -56,6 +57,23 @@ class SimulationRequest:
     scan_recording_frames: int = 0
     scan_spacing_m: float = 0.0025
     effects_overrides: dict = field(default_factory=dict)
+    #: the sensor's place: (metres to the right of the body's midline, height above the
+    #: floor, forward of the body's origin, downward tilt in deg) (``default_camera_pose``)
+    camera: tuple[float, float, float, float] | None = None
+
+    def camera_pose(self) -> np.ndarray | None:
+        """``T_body_camera`` of ``camera`` (None: the simulator's default place)."""
+        if self.camera is None:
+            return None
+        right, height, forward, tilt = (float(v) for v in self.camera)
+        if not (0.5 <= right <= 4.5 and 0.1 <= height <= 2.5 and -2 <= forward <= 2):
+            raise SimulationError(
+                f"camera {self.camera}: 0.5-4.5 m to the right, 0.1-2.5 m high and within "
+                "2 m forward or back"
+            )
+        if not -45 <= tilt <= 45:
+            raise SimulationError(f"camera tilt {tilt:g} deg: use -45 to 45")
+        return default_camera_pose(right, height, forward, tilt)
 
     def effects(self, config: Config) -> SimEffects:
         if self.level not in LEVELS:
@@ -112,6 +130,7 @@ def simulate_session(
     if request.fps not in (15.0, 30.0):
         raise SimulationError(f"fps must be 15 or 30 (Kinect v2), got {request.fps:g}")
     effects = request.effects(config)
+    T_body_camera = request.camera_pose()
     body = build_body(request.body)
     out.mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir()
@@ -128,6 +147,7 @@ def simulate_session(
                     duration_s=request.seconds,
                     effects=effects,
                     seed=request.seed * 1000 + k + 1,
+                    T_body_camera=T_body_camera,
                 ),
             )
         )
@@ -139,6 +159,7 @@ def simulate_session(
         duration_s=request.background_frames / request.fps,
         effects=bg_effects,
         seed=request.seed * 1000,
+        T_body_camera=T_body_camera,
     )
     truth_paths: list[Path] = []
     for name, sim in sims:

@@ -45,6 +45,7 @@ from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, writ
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.cutoff import CutoffAdvice
 from legmocap.kinematics.filtering import filter_coordinates
+from legmocap.kinematics.placement import SensorPlacement
 from legmocap.models.articulated import (
     COORDINATE_NAMES,
     N_COORDINATES,
@@ -56,6 +57,7 @@ from legmocap.models.articulated import (
 )
 from legmocap.pipeline.filter_check import trial_cutoff_advice
 from legmocap.pipeline.model_fit import poorly_fitted
+from legmocap.pipeline.placement_check import placement_warnings, trial_placement
 
 __all__ = [
     "track_session",
@@ -96,6 +98,9 @@ class TrialSummary:
     #: the angles the low-pass distorts (``filter_check.trial_cutoff_advice``) and its cut-off
     cutoff_advice: tuple[CutoffAdvice, ...] = ()
     cutoff_hz: float = float("nan")
+    #: where the sensor stood (``placement_check.trial_placement``) and what that costs
+    placement: SensorPlacement | None = None
+    placement_warnings: tuple[str, ...] = ()
 
 
 def _utc_now() -> str:
@@ -583,6 +588,8 @@ def track_session(
                             results[name], tc.filter_cutoff_hz, tc.filter_order
                         ),  # fmt: skip
                         cutoff_hz=tc.filter_cutoff_hz,
+                        placement=(placed := trial_placement(results[name])),
+                        placement_warnings=placement_warnings(placed),
                     )
                 )
         provenance = {
