@@ -20,7 +20,10 @@ Usage::
 
     .venv/bin/python benchmarks/track_accuracy.py [--quick] [--effects] [--solver lm|complex]
         [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic] [--ablation]
-        [--seed N] [--cache DIR]
+        [--seed N] [--cache DIR] [--camera RIGHT,HEIGHT,FORWARD,TILT]
+
+``--camera`` moves the sensor from the protocol's place (1.6 m right of the midline, 0.75 m
+high, 0.15 m forward, 5 deg down; docs/validation.md "Sensor placement").
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ from legmocap.preprocess.depth_calibration import depth_offset_from_wall
 from legmocap.preprocess.processor import FrameProcessor
 from legmocap.simulate.body import build_body
 from legmocap.simulate.effects import effects_preset
+from legmocap.simulate.render import default_camera_pose
 from legmocap.simulate.scan import simulate_scan
 from legmocap.simulate.simulator import TrialSimulator
 from legmocap.tracking import Tracker
@@ -121,19 +125,23 @@ class SimulatedCase:
 
 def simulate_case(motion: str, size: str, level: str, *, fps: float | None = None,
                   duration_s: float | None = None, seed: int = 0,
-                  overrides: dict | None = None) -> SimulatedCase:  # fmt: skip
+                  overrides: dict | None = None,
+                  camera: tuple[float, ...] | None = None) -> SimulatedCase:  # fmt: skip
     """Simulate the scan and trial, build the model and process every frame (E1).
 
-    fps : frame rate (default: the level's, ``LEVEL_FPS``).
+    fps : frame rate (default: the level's, ``LEVEL_FPS``); camera : (right, height,
+    forward, tilt deg) of ``default_camera_pose`` (None: the protocol's place).
     """
+    T_cam = None if camera is None else default_camera_pose(*camera)
     fps = LEVEL_FPS.get(level, 30.0) if fps is None else fps
     effects = effects_preset(level, **(overrides or {}))
     body = build_body(size)
     scan = simulate_scan(body, effects, seed=seed)
     model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, MODEL_CONFIG,
                         subject_id=f"sim-{size}")  # fmt: skip
-    sim = TrialSimulator(body, motion, fps=fps, duration_s=duration_s, effects=effects, seed=seed)
-    bg = TrialSimulator(body, None, fps=fps, effects=effects, seed=seed + 1)
+    sim = TrialSimulator(body, motion, fps=fps, duration_s=duration_s, effects=effects, seed=seed,
+                         T_body_camera=T_cam)  # fmt: skip
+    bg = TrialSimulator(body, None, fps=fps, effects=effects, seed=seed + 1, T_body_camera=T_cam)
     background = np.stack([bg.render(i) for i in range(len(bg))])
     preprocess = PreprocessConfig()
     if effects.depth_offset:  # the lab calibrates its sensor (wall distance to the mm)
@@ -152,6 +160,7 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
         t_proc += time.process_time() - t0
     tag = f"{motion}/{size}/{level}" + "".join(f"+{k}" for k in (overrides or {}))
     tag += f"/seed{seed}" if seed else ""
+    tag += "" if camera is None else "/camera" + ",".join(f"{v:g}" for v in camera)
     return SimulatedCase(tag, model, clouds, set(int(z) for z in sim.zero), len(sim), dropped,
                          sim.truth(), sim.intrinsics, proc.floor_plane,
                          1e3 * t_proc / max(len(clouds), 1), fps,
@@ -170,6 +179,8 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
         f"v4-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
         + "-".join(kw.get("overrides") or {})
     )
+    if kw.get("camera") is not None:
+        key += "-camera" + ",".join(f"{v:g}" for v in kw["camera"])
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
         return SimulatedCase(**pickle.loads(path.read_bytes()))
@@ -459,6 +470,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None, help="directory to keep simulated cases in")
     ap.add_argument("--seed", type=int, default=0, help="simulation seed (landmark draw, noise)")
     ap.add_argument(
+        "--camera", default=None, metavar="RIGHT,HEIGHT,FORWARD,TILT",
+        help="the sensor's place (m right of the midline, m high, m forward, deg down; "
+        "default 1.6,0.75,0.15,5, the protocol's)",
+    )  # fmt: skip
+    ap.add_argument(
         "--calibrate-knee",
         default=None,
         metavar="MOTION",
@@ -467,13 +483,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     dur = 1.5 if args.quick else None
+    camera = None if args.camera is None else tuple(float(v) for v in args.camera.split(","))
     summary = []
     for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
             axis = None
             if args.calibrate_knee:
                 cal_case = cached_case(args.cache, args.calibrate_knee, size, level,
-                                       duration_s=dur, seed=args.seed)  # fmt: skip
+                                       duration_s=dur, seed=args.seed, camera=camera)  # fmt: skip
                 cal = calibrated_knee_axis(cal_case)
                 axis = cal.axis_thigh
                 placed = knee_axis_error_deg(cal_case, cal_case.model.knee_axis_thigh)
@@ -483,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{placed[0]:5.2f} {placed[1]:5.2f}, calibrated "
                       f"{found[0]:5.2f} {found[1]:5.2f}")  # fmt: skip
             for case in args.cases.split(","):
-                sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed)
+                sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed,
+                                 camera=camera)  # fmt: skip
                 if axis is not None:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
