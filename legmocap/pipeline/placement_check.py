@@ -3,7 +3,7 @@ seeing the leg from the side; ``kinematics.placement``): ``legmocap track`` and 
 say where it stood and warn where the simulated trials tracked worse.
 
 Measured with ``legmocap simulate --camera`` (medium body, realistic, seed 0; RMS deg of
-hip flexion, adduction, rotation, knee, ankle; docs/validation.md "Sensor placement"):
+hip flexion, adduction, rotation, knee, ankle; docs/tracking.md "Sensor placement"):
 
 - 1.54 m from the right hip, 5 deg in front of the side view (the default): gait 1.41
   2.07 3.55 2.00 2.44, every trial tracked, no frame wrong;
