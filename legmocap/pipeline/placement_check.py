@@ -13,8 +13,9 @@ hip flexion, adduction, rotation, knee, ankle; docs/tracking.md "Sensor placemen
   frames wrong);
 - 9 deg behind the side view: gait's knee 3.95 and adduction 3.34, abduction's adduction
   3.80; 16 deg behind: gait's ankle 7.5, two frames wrong;
-- 14-22 deg in front: as good as the default or better; 1.0 m high, tilted 15 deg: within
-  0.7 deg of the default.
+- 14-21 deg in front: flex90, gait and abduction as good as the default or better, the
+  kick up to 1.4 deg worse (its ankle); 1.0 m high, tilted 15 deg: up to 1.1 deg worse (the
+  kick's hip adduction).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ FAR_M = 1.8
 NEAR_M = 1.25
 #: warn when the camera stood more than this behind the side view (deg) ...
 BEHIND_DEG = 3.0
-#: ... or more than this in front of it (not measured beyond 22 deg)
+#: ... or more than this in front of it (not measured beyond 21 deg)
 FRONT_DEG = 25.0
 
 
@@ -88,6 +89,6 @@ def placement_warnings(p: SensorPlacement | None) -> tuple[str, ...]:
     elif p.azimuth_deg > FRONT_DEG:
         out.append(
             f"the sensor stood {p.azimuth_deg:.0f} deg in front of the side view; placements "
-            "that far in front have not been validated (up to 22 deg were)"
+            "that far in front have not been validated (up to 21 deg were)"
         )
     return tuple(out)
