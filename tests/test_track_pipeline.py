@@ -372,3 +372,12 @@ def test_refilter_equals_tracking_with_that_cutoff(files, reference, tmp_path) -
     assert not (tmp_path / "x.h5").exists()
     res = CliRunner().invoke(cli, ["refilter", str(source), "--cutoff", "0", "-o", str(out)])
     assert res.exit_code == 2  # click's usage error
+
+
+def test_info_of_a_result_says_where_the_sensor_stood(files, tmp_path) -> None:
+    from legmocap.pipeline.info import describe_file
+
+    out = _run(files, tmp_path / "result.h5")
+    text = describe_file(out)
+    assert "checks (as legmocap track prints them):" in text
+    assert "trial walk: sensor " in text and "m from the right hip" in text

@@ -40,6 +40,36 @@ def _rate(times_s: np.ndarray) -> str:
     return f"{1.0 / float(np.median(np.diff(times_s))):.2f} Hz"
 
 
+def _result_checks(path: Path) -> str:
+    """Per trial of a result: where the sensor stood and the warnings of ``legmocap track``
+    about it and about the low-pass cut-off (``placement_check``, ``filter_check``)."""
+    from legmocap.formats.result_file import read_result
+    from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
+    from legmocap.pipeline.placement_check import (
+        placement_text,
+        placement_warnings,
+        trial_placement,
+    )
+
+    result = read_result(path)
+    track = result.config.get("track", {}) if isinstance(result.config, dict) else {}
+    cutoff, order = track.get("filter_cutoff_hz"), int(track.get("filter_order", 2))
+    lines = []
+    for name, trial in result.trials.items():
+        placed = trial_placement(trial)
+        if placed is not None:
+            lines.append(f"  trial {name}: sensor {placement_text(placed)}")
+        warnings = list(placement_warnings(placed))
+        if isinstance(cutoff, int | float) and np.any(np.isfinite(trial.angles_rad_raw)):
+            found = trial_cutoff_advice(trial, float(cutoff), order)
+            if found:
+                warnings.append(advice_text(found, float(cutoff)))
+        lines += [f"    warning: {w}" for w in warnings]
+    if not lines:
+        return ""
+    return "\n  checks (as legmocap track prints them):" + "".join("\n  " + ln for ln in lines)
+
+
 def describe_file(path: str | Path) -> str:
     """A multi-line human-readable summary of ``path`` (FormatError when unknown)."""
     path = Path(path)
@@ -68,7 +98,8 @@ def describe_file(path: str | Path) -> str:
                 if exc.name != name:
                     raise
                 return f"{path}: legmocap {kind} file (describing it is not supported yet)"
-            return str(module.describe(path))
+            text = str(module.describe(path))
+            return text + _result_checks(path) if kind == "result" else text
         if kind is None:
             raise FormatError(f"{path}: HDF5 file but not a legmocap file (no legmocap_kind)")
         raise FormatError(f"{path}: unknown legmocap file kind {kind!r}")
