@@ -13,6 +13,7 @@ movement: the small body's realistic rotation, whose hip rotation the 2 Hz filte
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from legmocap.kinematics.cutoff import CutoffAdvice, cutoff_advice
 from legmocap.kinematics.landmarks import ANGLES
 
-__all__ = ["trial_cutoff_advice", "advice_text"]
+__all__ = ["trial_cutoff_advice", "configured_cutoff_advice", "advice_text"]
 
 
 def trial_cutoff_advice(trial: Any, cutoff_hz: float, order: int = 2) -> tuple[CutoffAdvice, ...]:
@@ -33,6 +34,19 @@ def trial_cutoff_advice(trial: Any, cutoff_hz: float, order: int = 2) -> tuple[C
     fs = float(1.0 / np.median(steps))
     deg = np.degrees(np.asarray(trial.angles_rad_raw, float))
     return cutoff_advice(deg, ANGLES, fs, cutoff_hz, order, times_s=times)
+
+
+def configured_cutoff_advice(
+    trial: Any, track_cfg: Mapping[str, Any]
+) -> tuple[tuple[CutoffAdvice, ...], float]:
+    """:func:`trial_cutoff_advice` at the cut-off and order of a result file's ``[track]``
+    config (``Result.config["track"]``), and that cut-off; nothing when the config has
+    none or the trial no raw angle."""
+    cutoff = track_cfg.get("filter_cutoff_hz")
+    if not isinstance(cutoff, int | float) or not np.any(np.isfinite(trial.angles_rad_raw)):
+        return (), float("nan")
+    order = int(track_cfg.get("filter_order", 2))
+    return trial_cutoff_advice(trial, float(cutoff), order), float(cutoff)
 
 
 def advice_text(advice: tuple[CutoffAdvice, ...], cutoff_hz: float) -> str:

@@ -44,7 +44,7 @@ def _result_checks(path: Path) -> str:
     """Per trial of a result: where the sensor stood and the warnings of ``legmocap track``
     about it and about the low-pass cut-off (``placement_check``, ``filter_check``)."""
     from legmocap.formats.result_file import read_result
-    from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
+    from legmocap.pipeline.filter_check import advice_text, configured_cutoff_advice
     from legmocap.pipeline.placement_check import (
         placement_text,
         placement_warnings,
@@ -53,17 +53,15 @@ def _result_checks(path: Path) -> str:
 
     result = read_result(path)
     track = result.config.get("track", {}) if isinstance(result.config, dict) else {}
-    cutoff, order = track.get("filter_cutoff_hz"), int(track.get("filter_order", 2))
     lines = []
     for name, trial in result.trials.items():
         placed = trial_placement(trial)
         if placed is not None:
             lines.append(f"  trial {name}: sensor {placement_text(placed)}")
         warnings = list(placement_warnings(placed))
-        if isinstance(cutoff, int | float) and np.any(np.isfinite(trial.angles_rad_raw)):
-            found = trial_cutoff_advice(trial, float(cutoff), order)
-            if found:
-                warnings.append(advice_text(found, float(cutoff)))
+        found, cutoff = configured_cutoff_advice(trial, track)
+        if found:
+            warnings.append(advice_text(found, cutoff))
         lines += [f"    warning: {w}" for w in warnings]
     if not lines:
         return ""

@@ -46,7 +46,7 @@ from legmocap.formats.result_file import segment_fit_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
 from legmocap.pipeline.compare import compare_trial, select_trial
-from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
+from legmocap.pipeline.filter_check import advice_text, configured_cutoff_advice
 from legmocap.pipeline.model_fit import advice, poorly_fitted
 from legmocap.pipeline.placement_check import placement_text, placement_warnings, trial_placement
 
@@ -201,13 +201,10 @@ def _model_fit_html(tr: Any) -> str:
 
 def _cutoff_html(tr: Any, track_cfg: Mapping[str, Any]) -> str:
     """The warning of ``filter_check`` when the trial's low-pass distorts an angle."""
-    cutoff = track_cfg.get("filter_cutoff_hz")
-    if not isinstance(cutoff, int | float) or not np.any(np.isfinite(tr.angles_rad_raw)):
-        return ""
-    found = trial_cutoff_advice(tr, float(cutoff), int(track_cfg.get("filter_order", 2)))
+    found, cutoff = configured_cutoff_advice(tr, track_cfg)
     if not found:
         return ""
-    return f"<p><strong>Warning:</strong> {html.escape(advice_text(found, float(cutoff)))}.</p>"
+    return f"<p><strong>Warning:</strong> {html.escape(advice_text(found, cutoff))}.</p>"
 
 
 def _placement_html(tr: Any) -> str:
