@@ -333,10 +333,9 @@ class Tracker:
         reading (realistic gait at 15 Hz, four seeds: the ankle 5-38 deg off on frames above
         0.4; below, the medium body's within 4 deg; docs/tracking.md), or up to
         ``max_tight_foot_unread_fraction`` with a tight fit (:meth:`_foot_tight`), and
-        (``q`` given) its
-        fit did not turn the ankle faster than ``max_ankle_speed_deg_s`` (plus
-        ANKLE_SLACK_DEG) since the last frame whose ankle was measured (a foot fitted to a
-        few of its points: realistic rotation, small body, seed 2, 30-50 deg off)."""
+        (``q`` given) its fit did not turn the ankle faster than ``max_ankle_speed_deg_s``
+        (plus ANKLE_SLACK_DEG) since the last frame whose ankle was measured (a foot fitted
+        to a few of its points: realistic rotation, small body, seed 2, 30-50 deg off)."""
         unread = float(np.asarray(s.segment_unread, float)[3])
         blurred = unread > self.config.max_foot_unread_fraction  # False when NaN (untested)
         if bool(s.segment_unobserved[3]) or (blurred and not self._foot_tight(s, unread)):
