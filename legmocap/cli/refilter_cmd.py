@@ -25,14 +25,12 @@ def refilter(result: str, cutoff_hz: float, order: int | None, out_path: str) ->
     from pathlib import Path
 
     from legmocap.errors import TrackingError
-    from legmocap.formats.result_file import read_result
     from legmocap.pipeline.filter_check import advice_text, trial_cutoff_advice
     from legmocap.pipeline.refilter import refilter_result
 
     if Path(out_path).resolve() == Path(result).resolve():
         raise TrackingError(f"{out_path}: the output must not replace RESULT")
-    out = refilter_result(result, out_path, cutoff_hz, order)
-    written = read_result(out)
+    written = refilter_result(result, out_path, cutoff_hz, order)
     order_used = int(written.config["track"]["filter_order"])
     for name, trial in written.trials.items():
         note = written.provenance["refiltered"]["notes"][name].get("filter")
@@ -40,4 +38,4 @@ def refilter(result: str, cutoff_hz: float, order: int | None, out_path: str) ->
         found = trial_cutoff_advice(trial, cutoff_hz, order_used)
         if found:
             click.echo(f"warning: trial {name}: {advice_text(found, cutoff_hz)}", err=True)
-    click.echo(f"wrote {out}")
+    click.echo(f"wrote {out_path}")

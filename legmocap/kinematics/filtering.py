@@ -23,6 +23,7 @@ import numpy as np
 from scipy import signal
 
 __all__ = [
+    "sampling_rate_hz",
     "butterworth_coefficients",
     "effective_design_cutoff_hz",
     "tracked_runs",
@@ -30,6 +31,15 @@ __all__ = [
     "unwrap_rotvec",
     "filter_coordinates",
 ]
+
+
+def sampling_rate_hz(times_s: np.ndarray) -> float | None:
+    """1 / the median frame interval of ``times_s`` (None with fewer than two frames or no
+    positive interval)."""
+    steps = np.diff(np.asarray(times_s, float))
+    if not len(steps) or not np.median(steps) > 0:
+        return None
+    return float(1.0 / np.median(steps))
 
 
 def effective_design_cutoff_hz(

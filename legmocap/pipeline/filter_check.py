@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from legmocap.kinematics.cutoff import CutoffAdvice, cutoff_advice
+from legmocap.kinematics.filtering import sampling_rate_hz
 from legmocap.kinematics.landmarks import ANGLES
 
 __all__ = ["trial_cutoff_advice", "configured_cutoff_advice", "advice_text"]
@@ -28,10 +29,9 @@ def trial_cutoff_advice(trial: Any, cutoff_hz: float, order: int = 2) -> tuple[C
     """The angles of a tracked trial (``TrialResult``: its raw angles where measured) from
     which a low-pass at ``cutoff_hz`` takes much more than noise."""
     times = np.asarray(trial.times_s, float)
-    steps = np.diff(times)
-    if not len(steps) or not np.median(steps) > 0:
+    fs = sampling_rate_hz(times)
+    if fs is None:
         return ()
-    fs = float(1.0 / np.median(steps))
     deg = np.degrees(np.asarray(trial.angles_rad_raw, float))
     return cutoff_advice(deg, ANGLES, fs, cutoff_hz, order, times_s=times)
 

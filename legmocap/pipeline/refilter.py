@@ -20,7 +20,7 @@ from legmocap.config import config_from_dict, config_hash
 from legmocap.errors import LegmocapError, TrackingError
 from legmocap.formats.h5attrs import utc_now
 from legmocap.formats.hashing import file_sha256
-from legmocap.formats.result_file import read_result, write_result
+from legmocap.formats.result_file import Result, read_result, write_result
 from legmocap.pipeline.track import filter_trial
 
 __all__ = ["refilter_result"]
@@ -31,9 +31,10 @@ def refilter_result(
     out_path: str | Path,
     cutoff_hz: float,
     order: int | None = None,
-) -> Path:
+) -> Result:
     """Write ``out_path``: the result at ``result_path`` with every trial low-passed at
-    ``cutoff_hz`` (``order`` per pass; default: the one it was tracked with). Raises
+    ``cutoff_hz`` (``order`` per pass; default: the one it was tracked with); returns what
+    was written (its provenance's ``refiltered`` entry holds per-trial notes). Raises
     FormatError for an unreadable result, TrackingError for a cut-off that is not positive
     or an order below 1; nothing is written then."""
     result_path, out_path = Path(result_path), Path(out_path)
@@ -70,6 +71,6 @@ def refilter_result(
     with contextlib.suppress(LegmocapError):  # a config this version cannot read keeps its hash
         provenance["config_hash"] = config_hash(config_from_dict(config),
                                                 ("preprocess", "track", "export"))  # fmt: skip
-    write_result(out_path, dataclasses.replace(result, trials=trials, config=config,
-                                               provenance=provenance))  # fmt: skip
-    return out_path
+    out = dataclasses.replace(result, trials=trials, config=config, provenance=provenance)
+    write_result(out_path, out)
+    return out

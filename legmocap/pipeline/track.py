@@ -44,7 +44,7 @@ from legmocap.formats.hashing import file_sha256
 from legmocap.formats.result_file import STATUS_CODES, Result, TrialResult, write_result
 from legmocap.kinematics.angles import angles_from_landmarks
 from legmocap.kinematics.cutoff import CutoffAdvice
-from legmocap.kinematics.filtering import filter_coordinates
+from legmocap.kinematics.filtering import filter_coordinates, sampling_rate_hz
 from legmocap.kinematics.placement import SensorPlacement
 from legmocap.models.articulated import (
     COORDINATE_NAMES,
@@ -364,8 +364,7 @@ def filter_trial(
     rate when the times have fewer than two frames."""
     notes = {} if notes is None else notes
     q, times_s = trial.q, np.asarray(trial.times_s, float)
-    steps = np.diff(times_s)
-    fs = float(1.0 / np.median(steps)) if len(steps) and np.median(steps) > 0 else fps
+    fs = sampling_rate_hz(times_s) or fps
     tracked = trial.tracked
     observed = trial.segment_observed
     if observed is None:
