@@ -457,6 +457,22 @@ def knee_axis_error_deg(case: SimulatedCase, axis_thigh: np.ndarray) -> np.ndarr
     return np.degrees(axes.T @ np.cross(true, a))[:2]
 
 
+def symmetric_pelvis_model(size: str, level: str, seed: int) -> object:
+    """The case's model built again from the same simulated scan with
+    ``symmetric_pelvis_landmarks`` (the scan is deterministic in the seed); prints how far the
+    placed and the symmetrised pelvis frames are from the true one."""
+    body = build_body(size)
+    scan = simulate_scan(body, effects_preset(level), seed=seed)
+    cfg = dataclasses.replace(MODEL_CONFIG, symmetric_pelvis_landmarks=True)
+    model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, cfg,
+                        subject_id=f"sim-{size}")  # fmt: skip
+    sym = model.provenance["pelvis_symmetry"]
+    print(f"\n{size}/{level}: pelvis landmarks made mirror images (the placed ones listed the "
+          f"frame {sym['list_deg']:+.2f} deg, yawed it {sym['yaw_deg']:+.2f}; plane fit "
+          f"{sym['plane_rms_mm']:.2f} mm)")  # fmt: skip
+    return model
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
@@ -481,6 +497,12 @@ def main(argv: list[str] | None = None) -> int:
         help="track every case with the knee axis calibrated from this motion's "
         "trial of the same subject (legmocap model calibrate-knee; e.g. flex90)",
     )
+    ap.add_argument(
+        "--symmetric-pelvis",
+        action="store_true",
+        help="build every model with [model] symmetric_pelvis_landmarks (the pelvis pairs made "
+        "mirror images about the scan's midsagittal plane)",
+    )
     args = ap.parse_args(argv)
     dur = 1.5 if args.quick else None
     camera = None if args.camera is None else tuple(float(v) for v in args.camera.split(","))
@@ -488,9 +510,14 @@ def main(argv: list[str] | None = None) -> int:
     for level in [] if args.ablation else args.levels.split(","):
         for size in args.sizes.split(","):
             axis = None
+            model = None
+            if args.symmetric_pelvis:
+                model = symmetric_pelvis_model(size, level, args.seed)
             if args.calibrate_knee:
                 cal_case = cached_case(args.cache, args.calibrate_knee, size, level,
                                        duration_s=dur, seed=args.seed, camera=camera)  # fmt: skip
+                if model is not None:
+                    cal_case = dataclasses.replace(cal_case, model=model)
                 cal = calibrated_knee_axis(cal_case)
                 axis = cal.axis_thigh
                 placed = knee_axis_error_deg(cal_case, cal_case.model.knee_axis_thigh)
@@ -502,6 +529,8 @@ def main(argv: list[str] | None = None) -> int:
             for case in args.cases.split(","):
                 sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed,
                                  camera=camera)  # fmt: skip
+                if model is not None:
+                    sc = dataclasses.replace(sc, model=model)
                 if axis is not None:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))

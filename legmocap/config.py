@@ -114,6 +114,18 @@ class ModelConfig:
         0.01, "ICP correspondence distance when merging partial scans", gt=0
     )
     merge_icp_iterations: int = _opt(30, "ICP iterations when merging partial scans", ge=0)
+    symmetric_pelvis_landmarks: bool = _opt(
+        False,
+        "make RASI/LASI and RPSI/LPSI mirror images about the scan's midsagittal plane (takes"
+        " the pairs' side-to-side palpation error out of the pelvis list and yaw; assumes a"
+        " symmetric pelvis; needs both sides of the pelvis in the scan)",
+    )
+    max_pelvis_frame_asymmetry_deg: float = _opt(
+        2.0,
+        "warn when the placed ASIS line lists or yaws the pelvis frame more than this out of"
+        " the scan's midsagittal plane (a misplaced ASIS); 0 skips the check",
+        ge=0,
+    )
     scan_voxel_size_m: float = _opt(0.004, "TSDF voxel edge of scan fusion", gt=0, le=0.05)
     scan_truncation_m: float = _opt(0.016, "TSDF truncation distance of scan fusion", gt=0)
     scan_max_depth_m: float = _opt(3.0, "depth beyond this is ignored by scan fusion", gt=0)

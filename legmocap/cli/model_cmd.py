@@ -64,7 +64,7 @@ def build(
     navel_height: float | None,
 ) -> None:
     """Build MODEL.h5 from SCANS (merged by shared landmarks when several)."""
-    from legmocap.formats.model_file import describe
+    from legmocap.formats.model_file import describe, read_model
     from legmocap.pipeline.model_build import build_model_file
 
     path = run_or_fail(
@@ -81,6 +81,10 @@ def build(
         click.echo(f"wrote {path}")
     else:
         click.echo(run_or_fail(ctx, describe, path))
+    symmetry = run_or_fail(ctx, read_model, path).provenance.get("pelvis_symmetry", {})
+    warning = symmetry.get("warning") if isinstance(symmetry, dict) else None
+    if warning:
+        click.echo(f"warning: {warning}", err=True)
 
 
 @model.command("calibrate-knee")

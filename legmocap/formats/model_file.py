@@ -307,6 +307,14 @@ def describe(path: str | Path) -> str:
         )
     else:
         lines.append("  knee axis: the epicondyles' (RKNE-RKNM)")
+    sym = prov.get("pelvis_symmetry")
+    if isinstance(sym, dict) and "list_deg" in sym:
+        how = "made mirror images" if sym.get("symmetrised") else "as placed"
+        lines.append(
+            f"  pelvis landmarks: {how}; the placed ones list the pelvis frame "
+            f"{sym['list_deg']:+.1f} deg and yaw it {sym['yaw_deg']:+.1f} deg out of the "
+            f"scan's midsagittal plane (fit {sym.get('plane_rms_mm', float('nan')):.2f} mm)"
+        )
     for item in prov.get("inputs", []):
         lines.append(
             f"  input {item.get('role', '')}: {item.get('path')} "

@@ -2,7 +2,8 @@
 
 Steps (the thesis's model build, ``docs/model-format.md``):
 
-1. check the landmarks (:mod:`legmocap.models.checks`);
+1. check the landmarks (:mod:`legmocap.models.checks`), and the pelvis pairs against the
+   scan's midsagittal plane (:mod:`legmocap.models.symmetry`; made mirror images on request);
 2. joint centres: RHJC by Harrington et al. (2007), RKJC and RAJC as epicondyle and
    malleolus midpoints;
 3. segment frames of ``docs/conventions.md`` with the thesis's origins
@@ -57,6 +58,12 @@ from legmocap.models.segmentation import (
     segment_axis,
     transition_planes,
     voxel_average,
+)
+from legmocap.models.symmetry import (
+    PELVIS_PAIRS,
+    midsagittal_plane,
+    pelvis_asymmetry,
+    symmetrised_pelvis_landmarks,
 )
 
 __all__ = ["build_model", "estimate_normals", "kinematic_chain", "scan_labels"]
@@ -165,6 +172,10 @@ def build_model(
         raise ModelBuildError(f"the scan has only {len(points_m)} points")
 
     lm = check_landmarks(landmarks, points_m, config)
+    given_normals = normals is not None
+    if normals is None:
+        normals = estimate_normals(points_m, config.normal_radius_m)
+    lm, symmetry = _pelvis_symmetry(points_m, normals, lm, config, navel_height)
     centres = scan_joint_centres(lm)
     poses = scan_segment_poses(lm, centres)
     planes = transition_planes(lm, centres, config, navel_height)
@@ -173,10 +184,6 @@ def build_model(
     counts = {name: int(np.sum(labels == k)) for k, name in enumerate(SEGMENTS)}
     log.debug("segment point counts before the voxel grid: %s", counts)
     check_segment_points(counts, config)
-
-    given_normals = normals is not None
-    if normals is None:
-        normals = estimate_normals(points_m, config.normal_radius_m)
 
     carried: dict[str, list[str]] = {name: [] for name in SEGMENTS}
     for name in LANDMARKS + OPTIONAL_LANDMARKS:
@@ -224,10 +231,67 @@ def build_model(
         "segment_points_before_voxel_grid": counts,
         "left_thigh_points": 0 if left is None else int(len(left.points_m)),
     }
+    if symmetry:
+        provenance["pelvis_symmetry"] = symmetry
     return ArticulatedModel(
         segments=tuple(segments), subject_id=subject_id, provenance=provenance,
         left_thigh=left, **chain,
     )  # fmt: skip
+
+
+def _pelvis_symmetry(
+    points_m: np.ndarray,
+    normals: np.ndarray,
+    lm: dict[str, np.ndarray],
+    config: ModelConfig,
+    navel_height: float | None,
+) -> tuple[dict[str, np.ndarray], dict]:
+    """The landmarks to build from (the pelvis pairs symmetrised when
+    ``config.symmetric_pelvis_landmarks``) and the provenance entry of the check
+    (:mod:`legmocap.models.symmetry`): the midsagittal plane, how far the placed pairs are
+    from mirror images, and a ``warning`` when they turn the pelvis frame more than
+    ``config.max_pelvis_frame_asymmetry_deg``. Without the option a scan showing one side
+    only skips the check; with it, that is an error."""
+    if not config.symmetric_pelvis_landmarks and config.max_pelvis_frame_asymmetry_deg <= 0:
+        return lm, {}
+    labels = label_points(points_m, transition_planes(lm, scan_joint_centres(lm), config,
+                                                      navel_height))  # fmt: skip
+    try:
+        plane = midsagittal_plane(points_m[labels == 0], points_m, normals, lm)
+    except ModelBuildError as exc:
+        if config.symmetric_pelvis_landmarks:
+            raise
+        log.info("no pelvis symmetry check: %s", exc)
+        return lm, {"not_found": str(exc)}
+    asym = pelvis_asymmetry(lm, plane)
+    entry: dict = {
+        "plane_normal": plane.normal.tolist(),
+        "plane_offset_m": plane.offset_m,
+        "plane_rms_mm": 1e3 * plane.rms_m,
+        "paired_points": plane.n_paired,
+        "mismatch_mm": {k: 1e3 * v for k, v in asym.mismatch_m.items()},
+        "list_deg": asym.list_deg,
+        "yaw_deg": asym.yaw_deg,
+        "symmetrised": bool(config.symmetric_pelvis_landmarks),
+    }
+    turned = max(abs(asym.list_deg), abs(asym.yaw_deg))
+    limit = config.max_pelvis_frame_asymmetry_deg
+    if not config.symmetric_pelvis_landmarks and 0 < limit < turned:
+        pairs = ", ".join(
+            f"{r} {1e3 * asym.mismatch_m[r]:.1f} mm from {lf}'s" for r, lf in PELVIS_PAIRS
+        )
+        entry["warning"] = (
+            f"the pelvis landmarks list the pelvis frame {asym.list_deg:+.1f} deg and yaw it "
+            f"{asym.yaw_deg:+.1f} deg out of the scan's midsagittal plane ({pairs} mirror "
+            "image): check the ASIS and PSIS marks, or set [model] "
+            "symmetric_pelvis_landmarks = true"
+        )
+    if not config.symmetric_pelvis_landmarks:
+        return lm, entry
+    out = symmetrised_pelvis_landmarks(lm, plane)
+    entry["shift_mm"] = {k: 1e3 * float(np.linalg.norm(out[k] - lm[k]))
+                         for pair in PELVIS_PAIRS for k in pair}  # fmt: skip
+    return out, entry
 
 
 def _left_thigh(
