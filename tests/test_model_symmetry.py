@@ -193,3 +193,52 @@ def test_a_scan_of_one_side_only_fails_with_the_option_and_skips_the_check_witho
     cfg = dataclasses.replace(ModelConfig(), symmetric_pelvis_landmarks=True)
     with pytest.raises(ModelBuildError, match="both sides of the pelvis"):
         build_model(pts, nrm, lm, cfg)
+
+
+def test_the_model_warning_is_printed_once_by_track():
+    import click
+    import click.testing
+
+    from legmocap.cli.track_cmd import _print_summaries
+    from legmocap.pipeline.track import TrialSummary
+
+    text = "the pelvis landmarks list the pelvis frame +3.6 deg"
+    runs = [TrialSummary(n, 10, 10, 0, 0, 0, 20.0, model_warnings=(text,)) for n in "ab"]
+
+    @click.command()
+    def show() -> None:
+        _print_summaries(runs)
+
+    out = click.testing.CliRunner().invoke(show, [])
+    assert out.stderr.count(f"warning: model: {text}") == 1
+
+
+@pytest.mark.slow
+def test_a_listed_pelvis_is_reported_by_build_track_info_and_report(tmp_path):
+    """The small body's realistic scan (its ASIS list the frame 3.6 deg): ``model build``
+    warns, and so do ``track``, ``info`` on the result and the report."""
+    from click.testing import CliRunner
+
+    from legmocap.cli.main import cli
+
+    runner = CliRunner()
+    sim = tmp_path / "sim"
+    args = ["--motion", "still", "--seconds", "0.3", "--body", "small", "--level", "realistic"]
+    res = runner.invoke(cli, ["-q", "simulate", "-o", str(sim), *args])
+    assert res.exit_code == 0, res.output
+    model, result = tmp_path / "model.h5", tmp_path / "result.h5"
+    res = runner.invoke(cli, ["-q", "model", "build", str(sim / "scan.ply"), "-l",
+                              str(sim / "scan.pp"), "-o", str(model)])  # fmt: skip
+    assert res.exit_code == 0 and "warning: the pelvis landmarks list" in res.stderr
+    res = runner.invoke(cli, ["-q", "track", str(sim / "session.h5"), "--model", str(model),
+                              "-o", str(result)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert res.stderr.count("warning: model: the pelvis landmarks list") == 1
+    res = runner.invoke(cli, ["info", str(result)])
+    assert "warning: model: the pelvis landmarks list" in res.stdout
+    res = runner.invoke(cli, ["report", str(result), "-o", str(tmp_path / "report.html")])
+    assert res.exit_code == 0, res.output
+    assert (
+        "Warning (model):</strong> the pelvis landmarks list"
+        in (tmp_path / "report.html").read_text()
+    )

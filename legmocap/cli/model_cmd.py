@@ -65,6 +65,7 @@ def build(
 ) -> None:
     """Build MODEL.h5 from SCANS (merged by shared landmarks when several)."""
     from legmocap.formats.model_file import describe, read_model
+    from legmocap.models.symmetry import symmetry_warning
     from legmocap.pipeline.model_build import build_model_file
 
     path = run_or_fail(
@@ -81,8 +82,7 @@ def build(
         click.echo(f"wrote {path}")
     else:
         click.echo(run_or_fail(ctx, describe, path))
-    symmetry = run_or_fail(ctx, read_model, path).provenance.get("pelvis_symmetry", {})
-    warning = symmetry.get("warning") if isinstance(symmetry, dict) else None
+    warning = symmetry_warning(run_or_fail(ctx, read_model, path).provenance)
     if warning:
         click.echo(f"warning: {warning}", err=True)
 

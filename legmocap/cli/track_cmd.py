@@ -111,6 +111,8 @@ def _print_summaries(summaries: list) -> None:
     from legmocap.pipeline.filter_check import advice_text
     from legmocap.pipeline.model_fit import advice
 
+    for text in dict.fromkeys(w for s in summaries for w in s.model_warnings):
+        click.echo(f"warning: model: {text}", err=True)
     for s in summaries:
         ankle = f" (ankle not measured in {s.no_ankle}: foot not seen)" if s.no_ankle else ""
         if s.no_shank:

@@ -49,6 +49,7 @@ __all__ = [
     "midsagittal_plane",
     "pelvis_asymmetry",
     "symmetrised_pelvis_landmarks",
+    "symmetry_warning",
 ]
 
 #: bilateral pelvis landmark pairs (right, left)
@@ -206,3 +207,11 @@ def symmetrised_pelvis_landmarks(
         r = 0.5 * (out[right] + plane.reflect(out[left]))
         out[right], out[left] = r, plane.reflect(r)
     return out
+
+
+def symmetry_warning(provenance: Mapping) -> str | None:
+    """The warning a model build recorded about its pelvis landmarks (``provenance
+    ["pelvis_symmetry"]["warning"]``), or None."""
+    entry = provenance.get("pelvis_symmetry") if isinstance(provenance, Mapping) else None
+    warning = entry.get("warning") if isinstance(entry, Mapping) else None
+    return str(warning) if warning else None

@@ -42,8 +42,10 @@ def _rate(times_s: np.ndarray) -> str:
 
 def _result_checks(path: Path) -> str:
     """Per trial of a result: where the sensor stood and the warnings of ``legmocap track``
-    about it and about the low-pass cut-off (``placement_check``, ``filter_check``)."""
+    about it and about the low-pass cut-off (``placement_check``, ``filter_check``); first
+    the model build's warning (``models.symmetry.symmetry_warning``)."""
     from legmocap.formats.result_file import read_result
+    from legmocap.models.symmetry import symmetry_warning
     from legmocap.pipeline.filter_check import advice_text, configured_cutoff_advice
     from legmocap.pipeline.placement_check import (
         placement_text,
@@ -53,7 +55,8 @@ def _result_checks(path: Path) -> str:
 
     result = read_result(path)
     track = result.config.get("track", {}) if isinstance(result.config, dict) else {}
-    lines = []
+    model_warning = symmetry_warning(result.model.provenance)
+    lines = [f"  warning: model: {model_warning}"] if model_warning else []
     for name, trial in result.trials.items():
         placed = trial_placement(trial)
         if placed is not None:

@@ -45,6 +45,7 @@ from legmocap.formats.atomic import atomic_path, atomic_write_text
 from legmocap.formats.result_file import segment_fit_text
 from legmocap.geometry.rotations import transform_points
 from legmocap.kinematics.landmarks import ANGLES
+from legmocap.models.symmetry import symmetry_warning
 from legmocap.pipeline.compare import compare_trial, select_trial
 from legmocap.pipeline.filter_check import advice_text, configured_cutoff_advice
 from legmocap.pipeline.model_fit import advice, poorly_fitted
@@ -418,7 +419,11 @@ def make_report(
         "body_mass_kg": result.body_mass_kg,
         "trials": ", ".join(result.trials),
     }
-    sections.insert(0, Section("Result", mapping_table_html(info)))
+    result_html = mapping_table_html(info)
+    model_warning = symmetry_warning(result.model.provenance)
+    if model_warning:
+        result_html += f"<p><strong>Warning (model):</strong> {html.escape(model_warning)}.</p>"
+    sections.insert(0, Section("Result", result_html))
     sections.append(Section("Configuration", mapping_table_html(result.config or {}, "setting")))
     sections.append(Section("Provenance", mapping_table_html(result.provenance or {})))
     page = render_html(f"legmocap report: {result_path.name}", sections)

@@ -55,6 +55,7 @@ from legmocap.models.articulated import (
     unmeasured_angles,
     unmeasured_coordinates,
 )
+from legmocap.models.symmetry import symmetry_warning
 from legmocap.pipeline.filter_check import trial_cutoff_advice
 from legmocap.pipeline.model_fit import poorly_fitted
 from legmocap.pipeline.placement_check import placement_warnings, trial_placement
@@ -101,6 +102,8 @@ class TrialSummary:
     #: where the sensor stood (``placement_check.trial_placement``) and what that costs
     placement: SensorPlacement | None = None
     placement_warnings: tuple[str, ...] = ()
+    #: what the model's build warned about (``models.symmetry.symmetry_warning``)
+    model_warnings: tuple[str, ...] = ()
 
 
 def _utc_now() -> str:
@@ -589,6 +592,7 @@ def track_session(
                         cutoff_hz=tc.filter_cutoff_hz,
                         placement=(placed := trial_placement(results[name])),
                         placement_warnings=placement_warnings(placed),
+                        model_warnings=tuple(w for w in [symmetry_warning(model.provenance)] if w),
                     )
                 )
         provenance = {
