@@ -21,9 +21,14 @@ Usage::
     .venv/bin/python benchmarks/track_accuracy.py [--quick] [--effects] [--solver lm|complex]
         [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic] [--ablation]
         [--seed N] [--cache DIR] [--camera RIGHT,HEIGHT,FORWARD,TILT]
+        [--calibrate-knee MOTION] [--symmetric-pelvis]
 
 ``--camera`` moves the sensor from the protocol's place (1.6 m right of the midline, 0.75 m
 high, 0.15 m forward, 5 deg down; docs/validation.md "Sensor placement").
+``--calibrate-knee flex90`` tracks every case with the knee axis calibrated from the same
+subject's flex90 trial; ``--symmetric-pelvis`` builds each model with ``[model]
+symmetric_pelvis_landmarks`` (docs/tracking.md, "Functional knee axis" and "Pelvis landmark
+symmetry").
 """
 
 from __future__ import annotations
