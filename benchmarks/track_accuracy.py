@@ -24,7 +24,7 @@ Usage::
         [--calibrate-knee MOTION] [--symmetric-pelvis]
 
 ``--camera`` moves the sensor from the protocol's place (1.6 m right of the midline, 0.75 m
-high, 0.15 m forward, 5 deg down; docs/validation.md "Sensor placement").
+high, 0.15 m forward, 5 deg down; docs/tracking.md "Sensor placement").
 ``--calibrate-knee flex90`` tracks every case with the knee axis calibrated from the same
 subject's flex90 trial; ``--symmetric-pelvis`` builds each model with ``[model]
 symmetric_pelvis_landmarks`` (docs/tracking.md, "Functional knee axis" and "Pelvis landmark
