@@ -464,8 +464,8 @@ def knee_axis_error_deg(case: SimulatedCase, axis_thigh: np.ndarray) -> np.ndarr
 
 def symmetric_pelvis_model(size: str, level: str, seed: int) -> object:
     """The case's model built again from the same simulated scan with
-    ``symmetric_pelvis_landmarks`` (the scan is deterministic in the seed); prints how far the
-    placed and the symmetrised pelvis frames are from the true one."""
+    ``symmetric_pelvis_landmarks`` (the scan is deterministic in the seed); prints the list
+    and yaw the placed pairs gave the pelvis frame, and the plane's fit."""
     body = build_body(size)
     scan = simulate_scan(body, effects_preset(level), seed=seed)
     cfg = dataclasses.replace(MODEL_CONFIG, symmetric_pelvis_landmarks=True)
