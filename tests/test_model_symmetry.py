@@ -146,6 +146,16 @@ def test_a_symmetrised_model_has_the_true_pelvis_frame(small_scan):
     T = knee.T_scan_segment
     np.testing.assert_allclose(T[:3, :3] @ knee.landmarks_m["RKNE"] + T[:3, 3],
                                scan.placed_landmarks["RKNE"], atol=1e-9)  # fmt: skip
+    # the segmentation is the placed landmarks': the same surfaces, in the scan frame
+    for a, b in zip(placed.segments + (placed.left_thigh,), sym.segments + (sym.left_thigh,)):
+        assert len(a.points_m) == len(b.points_m), a.name
+        Ta, Tb = a.T_scan_segment, b.T_scan_segment
+        np.testing.assert_allclose(a.points_m @ Ta[:3, :3].T + Ta[:3, 3],
+                                   b.points_m @ Tb[:3, :3].T + Tb[:3, 3], atol=1e-9)  # fmt: skip
+    # while the hip joint is the symmetrised landmarks' (Harrington et al.'s regression)
+    hip = [m.segments[0].T_scan_segment[:3, :3] @ m.hip_in_pelvis_m
+           + m.segments[0].T_scan_segment[:3, 3] for m in (placed, sym)]  # fmt: skip
+    assert np.linalg.norm(hip[0] - hip[1]) > 1e-4
 
 
 def test_the_check_can_be_switched_off(small_scan):

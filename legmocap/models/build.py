@@ -2,16 +2,17 @@
 
 Steps (the thesis's model build, ``docs/model-format.md``):
 
-1. check the landmarks (:mod:`legmocap.models.checks`), and the pelvis pairs against the
-   scan's midsagittal plane (:mod:`legmocap.models.symmetry`; made mirror images on request);
-2. joint centres: RHJC by Harrington et al. (2007), RKJC and RAJC as epicondyle and
+1. check the landmarks (:mod:`legmocap.models.checks`);
+2. segmentation by the transition planes of the landmarks as placed, margins dropped,
+   pelvis cut at the navel (:mod:`legmocap.models.segmentation`);
+3. the pelvis pairs against the scan's midsagittal plane (:mod:`legmocap.models.symmetry`;
+   made mirror images on request, for every step below but not the segmentation);
+4. joint centres: RHJC by Harrington et al. (2007), RKJC and RAJC as epicondyle and
    malleolus midpoints;
-3. segment frames of ``docs/conventions.md`` with the thesis's origins
+5. segment frames of ``docs/conventions.md`` with the thesis's origins
    (:mod:`legmocap.models.frames`);
-4. segmentation by transition planes, margins dropped, pelvis cut at the navel
-   (:mod:`legmocap.models.segmentation`);
-5. a voxel grid per segment averaging points and normals; normals oriented outward;
-6. the kinematic chain: joint centres in both neighbouring frames, hinge axes, reference
+6. a voxel grid per segment averaging points and normals; normals oriented outward;
+7. the kinematic chain: joint centres in both neighbouring frames, hinge axes, reference
    rotations and the scan pose's coordinates ``q_scan``.
 """
 
@@ -175,12 +176,15 @@ def build_model(
     given_normals = normals is not None
     if normals is None:
         normals = estimate_normals(points_m, config.normal_radius_m)
-    lm, symmetry = _pelvis_symmetry(points_m, normals, lm, config, navel_height)
+    # the segmentation (the left thigh's too) is the placed landmarks', symmetrised or not:
+    # cuts moved by millimetres move realistic fits chaotically (docs/tracking.md)
+    placed_centres = scan_joint_centres(lm)
+    planes = transition_planes(lm, placed_centres, config, navel_height)
+    labels = label_points(points_m, planes)
+    labels = drop_limb_outliers(points_m, labels, placed_centres, config.limb_radius_factor)
+    lm, symmetry = _pelvis_symmetry(points_m[labels == 0], points_m, normals, lm, config)
     centres = scan_joint_centres(lm)
     poses = scan_segment_poses(lm, centres)
-    planes = transition_planes(lm, centres, config, navel_height)
-    labels = label_points(points_m, planes)
-    labels = drop_limb_outliers(points_m, labels, centres, config.limb_radius_factor)
     counts = {name: int(np.sum(labels == k)) for k, name in enumerate(SEGMENTS)}
     log.debug("segment point counts before the voxel grid: %s", counts)
     check_segment_points(counts, config)
@@ -240,11 +244,11 @@ def build_model(
 
 
 def _pelvis_symmetry(
+    pelvis_points_m: np.ndarray,
     points_m: np.ndarray,
     normals: np.ndarray,
     lm: dict[str, np.ndarray],
     config: ModelConfig,
-    navel_height: float | None,
 ) -> tuple[dict[str, np.ndarray], dict]:
     """The landmarks to build from (the pelvis pairs symmetrised when
     ``config.symmetric_pelvis_landmarks``) and the provenance entry of the check
@@ -254,10 +258,8 @@ def _pelvis_symmetry(
     only skips the check; with it, that is an error."""
     if not config.symmetric_pelvis_landmarks and config.max_pelvis_frame_asymmetry_deg <= 0:
         return lm, {}
-    labels = label_points(points_m, transition_planes(lm, scan_joint_centres(lm), config,
-                                                      navel_height))  # fmt: skip
     try:
-        plane = midsagittal_plane(points_m[labels == 0], points_m, normals, lm)
+        plane = midsagittal_plane(pelvis_points_m, points_m, normals, lm)
     except ModelBuildError as exc:
         if config.symmetric_pelvis_landmarks:
             raise
