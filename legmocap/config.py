@@ -116,8 +116,9 @@ class ModelConfig:
     merge_icp_iterations: int = _opt(30, "ICP iterations when merging partial scans", ge=0)
     symmetric_pelvis_landmarks: bool = _opt(
         False,
-        "make RASI/LASI and RPSI/LPSI mirror images about the scan's midsagittal plane (takes"
-        " the pairs' side-to-side palpation error out of the pelvis list and yaw; assumes a"
+        "make RASI/LASI and RPSI/LPSI mirror images about the scan's midsagittal plane for the"
+        " joint centres and segment frames (takes the pairs' side-to-side palpation error out"
+        " of the pelvis list and yaw; the segmentation stays the placed landmarks'; assumes a"
         " symmetric pelvis; needs both sides of the pelvis in the scan)",
     )
     max_pelvis_frame_asymmetry_deg: float = _opt(
