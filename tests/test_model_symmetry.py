@@ -147,7 +147,9 @@ def test_a_symmetrised_model_has_the_true_pelvis_frame(small_scan):
     np.testing.assert_allclose(T[:3, :3] @ knee.landmarks_m["RKNE"] + T[:3, 3],
                                scan.placed_landmarks["RKNE"], atol=1e-9)  # fmt: skip
     # the segmentation is the placed landmarks': the same surfaces, in the scan frame
-    for a, b in zip(placed.segments + (placed.left_thigh,), sym.segments + (sym.left_thigh,)):
+    pairs = zip(placed.segments + (placed.left_thigh,), sym.segments + (sym.left_thigh,),
+                strict=True)  # fmt: skip
+    for a, b in pairs:
         assert len(a.points_m) == len(b.points_m), a.name
         Ta, Tb = a.T_scan_segment, b.T_scan_segment
         np.testing.assert_allclose(a.points_m @ Ta[:3, :3].T + Ta[:3, 3],
