@@ -255,7 +255,10 @@ def _pelvis_symmetry(
     (:mod:`legmocap.models.symmetry`): the midsagittal plane, how far the placed pairs are
     from mirror images, and a ``warning`` when they turn the pelvis frame more than
     ``config.max_pelvis_frame_asymmetry_deg``. Without the option a scan showing one side
-    only skips the check; with it, that is an error."""
+    only skips the check; with it, that is an error.
+
+    pelvis_points_m : (m, 3) the pelvis segment's scan points (the placed landmarks' cut),
+    mirrored onto points_m (n, 3), the whole scan, with its normals (n, 3)."""
     if not config.symmetric_pelvis_landmarks and config.max_pelvis_frame_asymmetry_deg <= 0:
         return lm, {}
     try:
