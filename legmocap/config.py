@@ -307,6 +307,14 @@ class TrackConfig:
         ge=0,
         le=180,
     )
+    pelvis_hold_tilt_weight: float = _opt(
+        0.1,
+        "while the pelvis is held, its tilt is pulled toward its median over the frames where "
+        "it was seen with the hip flexed at most pelvis_hold_max_hip_flexion_deg, instead of "
+        "to its prediction (a tilt that drifted during a deep flexion stays otherwise; 0: "
+        "held like the list and yaw)",
+        ge=0,
+    )
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
     )

@@ -239,7 +239,15 @@ def test_unseen_pelvis_orientation_is_held(leg):
             assert np.abs(np.degrees(fit.q[6:] - q[6:])).max() < 1.5
     assert seen._solver_config() is seen.config  # ~700 pelvis inliers: seen
     c = held._solver_config()
-    assert c.pelvis_prior_weight == c.pelvis_tilt_prior_weight == cfg.pelvis_hold_weight
+    assert c.pelvis_prior_weight == cfg.pelvis_hold_weight
+    # the tilt instead returns to the seen one (no frame here was seen: the first frame's)
+    assert c.pelvis_tilt_prior_weight == cfg.pelvis_tilt_prior_weight
+    np.testing.assert_allclose(held._held_tilt_ref(), held._anchor[3:6])  # the first pose
+    assert seen._held_tilt_ref() is None
+    no_pull = dataclasses.replace(cfg, pelvis_hold_tilt_weight=0.0)
+    held._hold_pelvis, held.config = True, no_pull
+    assert held._solver_config().pelvis_tilt_prior_weight == cfg.pelvis_hold_weight
+    held.config = cfg
     # behind a thigh flexed past pelvis_hold_max_hip_flexion_deg the pelvis is not held: it
     # tilts with the movement
     for k in range(1, 6):

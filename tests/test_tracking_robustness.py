@@ -215,6 +215,52 @@ def test_temporal_prior_is_robust_except_for_the_pelvis_orientation():
     )
 
 
+def test_a_held_pelvis_tilt_is_pulled_to_its_reference_about_the_tilt_axis_only():
+    """The row of pelvis_hold_tilt_weight: residual = lever x the pelvis's tilt (about its
+    own Z) from the reference rotation, list and yaw untouched; no row without a reference."""
+    from legmocap.geometry.rotations import matrix_to_rotvec, rot_x, rot_y, rot_z
+    from legmocap.tracking.terms import LEVER_M, prior_rows
+
+    cfg = TrackConfig(joint_limit_weight=0.0)
+    ref = matrix_to_rotvec(rot_y(np.radians(30.0)))  # a pelvis yawed toward the camera
+    q = np.zeros(11)
+    # the same pelvis tilted 4 deg about its own Z, listed 3 deg about its own X
+    q[3:6] = matrix_to_rotvec(rot_y(np.radians(30.0)) @ rot_z(np.radians(4.0))
+                              @ rot_x(np.radians(3.0)))  # fmt: skip
+    A0, r0, w0 = prior_rows(q, None, cfg, scale=2.0)
+    A, r, w = prior_rows(q, None, cfg, scale=2.0, tilt_ref_rotvec=ref)
+    assert len(r) == len(r0) + 1
+    assert r[-1] == pytest.approx(LEVER_M * np.radians(4.0), rel=0.02)
+    assert w[-1] == pytest.approx(2.0 * cfg.pelvis_hold_tilt_weight)
+    # a list alone gives no tilt residual; the row's gradient acts on the pelvis rotation only
+    q_list = q.copy()
+    q_list[3:6] = matrix_to_rotvec(rot_y(np.radians(30.0)) @ rot_x(np.radians(3.0)))
+    assert prior_rows(q_list, None, cfg, 1.0, tilt_ref_rotvec=ref)[1][-1] == pytest.approx(
+        0.0, abs=1e-12
+    )
+    assert np.flatnonzero(A[-1]).tolist() == [3, 4, 5]
+    off = TrackConfig(joint_limit_weight=0.0, pelvis_hold_tilt_weight=0.0)
+    assert len(prior_rows(q, None, off, 1.0, tilt_ref_rotvec=ref)[1]) == len(r0)
+
+
+def test_the_held_tilt_reference_is_the_median_of_the_seen_low_flexion_frames(leg):
+    """Frames whose pelvis was seen with the hip at most pelvis_hold_max_hip_flexion_deg set
+    the reference (their median pelvis rotation); held or deeply flexed frames do not."""
+    model, _ = leg
+    tracker = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    q = np.zeros(11)
+    for tilt_deg, hip_deg, held in [(1.0, 10, False), (2.0, 20, False), (9.0, 80, False),
+                                    (8.0, 10, True), (3.0, 5, False)]:  # fmt: skip
+        q[3:6] = [0.0, 0.0, np.radians(tilt_deg)]
+        q[6] = np.radians(hip_deg)
+        tracker._hold_pelvis = held
+        tracker._update_tilt_ref(q)
+    assert np.degrees(tracker._tilt_ref[2]) == pytest.approx(2.0)
+    assert tracker._held_tilt_ref() is None  # the last frame was seen: nothing is held
+    tracker._hold_pelvis = True
+    assert tracker._held_tilt_ref() is tracker._tilt_ref
+
+
 def _blur(model, dense, q, cloud: ProcessedCloud, segments=(3,), keep=0.0) -> ProcessedCloud:
     """The cloud with the pixels of ``segments`` (grown by 2 px) read as nothing but a random
     share ``keep`` of them: a foot (or shank) blurred by a fast swing after the

@@ -139,6 +139,7 @@ def solve_lm(
     use_model_to_data: bool = True,
     pose_prior: tuple[np.ndarray, np.ndarray] | None = None,
     q_anchor: np.ndarray | None = None,
+    tilt_ref_rotvec: np.ndarray | None = None,
 ) -> SolveResult:
     """Fit q to one frame starting from q0.
 
@@ -149,7 +150,9 @@ def solve_lm(
     prior's prediction (None: no prior); pose_prior : (q_ref (11,), weights (11,)) a pull of
     single coordinates toward q_ref (weights relative to the data term, rotations through
     the priors' lever arm); q_anchor : the trial's first pose, anchor of the pelvis yaw
-    (``pelvis_anchor_weight``). Returns the fit and its statistics at the last evaluation.
+    (``pelvis_anchor_weight``); tilt_ref_rotvec : (3,) the pelvis rotation whose tilt a held
+    pelvis returns to (``pelvis_hold_tilt_weight``; None: no pull). Returns the fit and its
+    statistics at the last evaluation.
     """
     n = 14 if len(index.segments) > 4 else 11
     left0 = np.zeros(3)
@@ -187,7 +190,8 @@ def solve_lm(
             H += k * Hm
             g += k * gm
         stats = with_coverage(stats, cover, rms)
-        Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor, stats.left_inliers)
+        Ap, rp, wp = prior_rows(q, q_pred, config, scale, q_anchor, stats.left_inliers,
+                                tilt_ref_rotvec)  # fmt: skip
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])
             g += Ap.T @ (wp * rp)

@@ -26,7 +26,7 @@ import numpy as np
 
 from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
-from legmocap.geometry.rotations import rotvec_to_matrix
+from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 from legmocap.tracking.chain import MOVES, ChainState, increment_between
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import (
@@ -271,12 +271,14 @@ def prior_rows(
     scale: float,
     q_anchor: np.ndarray | None = None,
     left_inliers: int = 0,
+    tilt_ref_rotvec: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Temporal prior (toward q_pred, robust: ``prior_robust_scale_m``), the pelvis-yaw anchor
     (toward q_anchor; fading out as the left thigh's data inliers ``left_inliers`` reach
-    ``left_thigh_observes_inliers``), soft joint limits and, for a 14-coordinate q whose
-    left thigh has no data, the left hip's pull toward the scan pose; weights relative to
-    ``scale``."""
+    ``left_thigh_observes_inliers``), the held pelvis's tilt (about its Z axis) toward the
+    pelvis rotation ``tilt_ref_rotvec`` (3,) (``pelvis_hold_tilt_weight``; given only while
+    the pelvis is held), soft joint limits and, for a 14-coordinate q whose left thigh has
+    no data, the left hip's pull toward the scan pose; weights relative to ``scale``."""
     n = len(q)
     left_hidden = n > 11 and left_inliers < config.min_segment_inliers
     anchor_w = config.pelvis_anchor_weight
@@ -295,6 +297,16 @@ def prior_rows(
         rows_A.append(A)
         rows_r.append(np.array([LEVER_M * e_local[1]]))
         rows_w.append(np.array([anchor_w * scale]))
+    if tilt_ref_rotvec is not None and config.pelvis_hold_tilt_weight > 0:
+        # an unseen pelvis returns to the tilt it had when seen: held at its prediction, a
+        # tilt that drifted while the hip was flexed deep (no hold) would stay
+        Rp_t = rotvec_to_matrix(q[3:6]).T
+        R = rotvec_to_matrix(q[3:6]) @ rotvec_to_matrix(tilt_ref_rotvec).T
+        A = np.zeros((1, n))
+        A[0, 3:6] = LEVER_M * Rp_t[2]
+        rows_A.append(A)
+        rows_r.append(np.array([LEVER_M * (Rp_t @ matrix_to_rotvec(R))[2]]))
+        rows_w.append(np.array([config.pelvis_hold_tilt_weight * scale]))
     if q_pred is not None and (config.temporal_prior_weight > 0 or config.pelvis_prior_weight > 0):
         e = increment_between(q_pred, q)
         w = np.full(n, config.temporal_prior_weight * scale)

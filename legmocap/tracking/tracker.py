@@ -96,6 +96,9 @@ SEGMENT_RMSE_SLACK_M = 0.001
 #: 15 Hz, 14 trials: 21 such frames, ankle RMS 2.5 deg, none above 5; docs/tracking.md)
 TIGHT_FOOT_RMSE_M = 0.005
 TIGHT_FOOT_COVERAGE = 0.7
+#: good frames with the pelvis seen whose median pelvis rotation a held pelvis's tilt
+#: returns to (10 s at 30 Hz)
+TILT_FRAMES = 300
 #: the thigh's and the shank's entries of the per-segment statistics
 THIGH, SHANK = slice(1, 2), slice(2, 3)
 
@@ -189,6 +192,11 @@ class Tracker:
         self._failures = 0
         #: the last good fit saw (almost) no pelvis, with the thigh not flexed in front of it
         self._hold_pelvis = False
+        #: pelvis rotations (camera rotvecs) of the last TILT_FRAMES good frames whose pelvis
+        #: was seen with the hip flexed at most pelvis_hold_max_hip_flexion_deg; their median
+        #: is the tilt a held pelvis returns to (``_tilt_ref``)
+        self._seen_pelvis: list[np.ndarray] = []
+        self._tilt_ref: np.ndarray | None = None
         #: (time_s, ankle rad) of the last frame whose ankle was measured
         self._ankle_ref: tuple[float, float] | None = None
         self._initialised = False
@@ -400,7 +408,23 @@ class Tracker:
 
             return solve_complex(self.model, self.index, frame, q0, self.config, self.intrinsics)
         return solve_lm(self.model, self.index, frame, q0, self._solver_config(), self.intrinsics,
-                        q_pred, q_anchor=self._anchor)  # fmt: skip
+                        q_pred, q_anchor=self._anchor,
+                        tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
+
+    def _update_tilt_ref(self, q: np.ndarray) -> None:
+        """After a good frame (``_hold_pelvis`` updated): the median pelvis rotation of the
+        recent frames whose pelvis was seen with the hip not flexed deep (the first frame's
+        until there is one)."""
+        if self._tilt_ref is None:
+            self._tilt_ref = q[3:6].copy()
+        if self._hold_pelvis or np.degrees(q[6]) > self.config.pelvis_hold_max_hip_flexion_deg:
+            return
+        self._seen_pelvis = (self._seen_pelvis + [q[3:6].copy()])[-TILT_FRAMES:]
+        self._tilt_ref = np.median(np.array(self._seen_pelvis), axis=0)
+
+    def _held_tilt_ref(self) -> np.ndarray | None:
+        """The pelvis rotation whose tilt this frame's fits pull a held pelvis toward."""
+        return self._tilt_ref if self._hold_pelvis else None
 
     def _solver_config(self) -> TrackConfig:
         """The configuration of this frame's fit: the pelvis orientation is held harder while
@@ -409,9 +433,11 @@ class Tracker:
         if not self._hold_pelvis:
             return cfg
         w = cfg.pelvis_hold_weight
+        # the tilt returns to its seen median instead, when pelvis_hold_tilt_weight is on
+        tilt = cfg.pelvis_tilt_prior_weight if cfg.pelvis_hold_tilt_weight > 0 else w
         # with the left thigh the yaw stays free (the thigh observes it, or the anchor holds it)
         return replace(cfg, pelvis_prior_weight=max(w, cfg.pelvis_prior_weight),
-                       pelvis_tilt_prior_weight=max(w, cfg.pelvis_tilt_prior_weight),
+                       pelvis_tilt_prior_weight=max(tilt, cfg.pelvis_tilt_prior_weight),
                        left_thigh_list_prior_weight=max(w, cfg.left_thigh_list_prior_weight),
                        )  # fmt: skip
 
@@ -490,6 +516,7 @@ class Tracker:
             int(res.stats.segment_inliers[0]) < self.config.pelvis_hold_inliers
             and np.degrees(res.q[6]) <= self.config.pelvis_hold_max_hip_flexion_deg
         )
+        self._update_tilt_ref(res.q)
         observed = 0 < self.config.left_thigh_observes_inliers <= res.stats.left_inliers
         if self._anchor is None or observed:
             # the yaw anchor: the trial's first pose, or the last whose yaw the left thigh
@@ -528,7 +555,8 @@ class Tracker:
         for q in starts:  # the pelvis is held to its prediction (few points of its own)
             results.append(solve_lm(self.model, self.index, frame, q, cfg, self.intrinsics,
                                     q_pred, max_iterations=iters,
-                                    q_anchor=self._anchor))  # fmt: skip
+                                    q_anchor=self._anchor,
+                                    tilt_ref_rotvec=self._held_tilt_ref()))  # fmt: skip
         good = [r for r in results if self._ok(r, strict=True)]
         if first_ok:
             good.append(first)
@@ -590,7 +618,8 @@ class Tracker:
             q0[held] = q_pred[held]
             res = solve_lm(self.model, self._thigh_index, frame, q0, cfg, self.intrinsics, q_pred,
                            free=free, max_iterations=max(cfg.max_iterations, 20),
-                           q_anchor=self._anchor)  # fmt: skip
+                           q_anchor=self._anchor,
+                           tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
             if self._thigh_ok(res):
                 good.append(res)
         return best_of(good) if good else None
