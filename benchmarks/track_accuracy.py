@@ -128,6 +128,15 @@ class SimulatedCase:
     scan_landmarks_m: dict | None = None
 
 
+def scan_model(body, size: str, effects, seed: int, config: ModelConfig = MODEL_CONFIG):
+    """The subject's simulated scan (deterministic in the seed) and the model built from it
+    with ``config``."""
+    scan = simulate_scan(body, effects, seed=seed)
+    model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, config,
+                        subject_id=f"sim-{size}")  # fmt: skip
+    return scan, model
+
+
 def simulate_case(motion: str, size: str, level: str, *, fps: float | None = None,
                   duration_s: float | None = None, seed: int = 0,
                   overrides: dict | None = None,
@@ -141,9 +150,7 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
     fps = LEVEL_FPS.get(level, 30.0) if fps is None else fps
     effects = effects_preset(level, **(overrides or {}))
     body = build_body(size)
-    scan = simulate_scan(body, effects, seed=seed)
-    model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, MODEL_CONFIG,
-                        subject_id=f"sim-{size}")  # fmt: skip
+    scan, model = scan_model(body, size, effects, seed)
     sim = TrialSimulator(body, motion, fps=fps, duration_s=duration_s, effects=effects, seed=seed,
                          T_body_camera=T_cam)  # fmt: skip
     bg = TrialSimulator(body, None, fps=fps, effects=effects, seed=seed + 1, T_body_camera=T_cam)
@@ -466,11 +473,8 @@ def symmetric_pelvis_model(size: str, level: str, seed: int) -> object:
     """The case's model built again from the same simulated scan with
     ``symmetric_pelvis_landmarks`` (the scan is deterministic in the seed); prints the list
     and yaw the placed pairs gave the pelvis frame, and the plane's fit."""
-    body = build_body(size)
-    scan = simulate_scan(body, effects_preset(level), seed=seed)
     cfg = dataclasses.replace(MODEL_CONFIG, symmetric_pelvis_landmarks=True)
-    model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, cfg,
-                        subject_id=f"sim-{size}")  # fmt: skip
+    _, model = scan_model(build_body(size), size, effects_preset(level), seed, cfg)
     sym = model.provenance["pelvis_symmetry"]
     print(f"\n{size}/{level}: pelvis landmarks made mirror images (the placed ones listed the "
           f"frame {sym['list_deg']:+.2f} deg, yawed it {sym['yaw_deg']:+.2f}; plane fit "

@@ -41,6 +41,7 @@ from legmocap.models.articulated import (
     CutPlane,
     Segment,
 )
+from legmocap.models.symmetry import symmetry_entry
 
 __all__ = [
     "FORMAT_VERSION",
@@ -307,8 +308,8 @@ def describe(path: str | Path) -> str:
         )
     else:
         lines.append("  knee axis: the epicondyles' (RKNE-RKNM)")
-    sym = prov.get("pelvis_symmetry")
-    if isinstance(sym, dict) and "list_deg" in sym:
+    sym = symmetry_entry(prov)
+    if sym is not None:
         how = "made mirror images" if sym.get("symmetrised") else "as placed"
         lines.append(
             f"  pelvis landmarks: {how}; the placed ones list the pelvis frame "

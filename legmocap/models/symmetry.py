@@ -49,6 +49,7 @@ __all__ = [
     "midsagittal_plane",
     "pelvis_asymmetry",
     "symmetrised_pelvis_landmarks",
+    "symmetry_entry",
     "symmetry_warning",
 ]
 
@@ -209,9 +210,17 @@ def symmetrised_pelvis_landmarks(
     return out
 
 
+def symmetry_entry(provenance: Mapping) -> Mapping | None:
+    """A model's ``provenance["pelvis_symmetry"]`` when the build measured the pairs
+    (``list_deg``, ``yaw_deg``, ``plane_rms_mm``, ``symmetrised``, maybe ``warning``), else
+    None (check off, or no plane found)."""
+    entry = provenance.get("pelvis_symmetry") if isinstance(provenance, Mapping) else None
+    return entry if isinstance(entry, Mapping) and "list_deg" in entry else None
+
+
 def symmetry_warning(provenance: Mapping) -> str | None:
     """The warning a model build recorded about its pelvis landmarks (``provenance
     ["pelvis_symmetry"]["warning"]``), or None."""
-    entry = provenance.get("pelvis_symmetry") if isinstance(provenance, Mapping) else None
-    warning = entry.get("warning") if isinstance(entry, Mapping) else None
+    entry = symmetry_entry(provenance)
+    warning = entry.get("warning") if entry is not None else None
     return str(warning) if warning else None

@@ -328,7 +328,7 @@ def step_build_model(state: DemoState) -> list[Path]:
     """Build the articulated model from the simulated scan and its landmarks."""
     from legmocap.formats.model_file import read_model
     from legmocap.formats.session import open_session
-    from legmocap.models.symmetry import symmetry_warning
+    from legmocap.models.symmetry import symmetry_entry, symmetry_warning
     from legmocap.pipeline.model_build import build_model_file
 
     with open_session(state.files["session"]) as s:
@@ -344,8 +344,8 @@ def step_build_model(state: DemoState) -> list[Path]:
     model = read_model(path)
     counts = ", ".join(f"{s.name} {len(s.points_m)}" for s in model.segments)
     state.lines.append(f"segments (scan points): {counts}")
-    sym = model.provenance.get("pelvis_symmetry", {})
-    if isinstance(sym, dict) and "list_deg" in sym:
+    sym = symmetry_entry(model.provenance)
+    if sym is not None:
         state.lines.append(
             f"pelvis landmarks: list {sym['list_deg']:+.1f} deg, yaw {sym['yaw_deg']:+.1f} deg "
             "out of the scan's midsagittal plane (a warning beyond "

@@ -496,6 +496,7 @@ def track_session(
         floor = processor.floor_plane
         results: dict[str, TrialResult] = {}
         trial_notes: dict[str, dict] = {}
+        model_warnings = tuple(w for w in [symmetry_warning(model.provenance)] if w)
         for name in names:
             rec = available[name]
             n = rec.n_frames
@@ -592,7 +593,7 @@ def track_session(
                         cutoff_hz=tc.filter_cutoff_hz,
                         placement=(placed := trial_placement(results[name])),
                         placement_warnings=placement_warnings(placed),
-                        model_warnings=tuple(w for w in [symmetry_warning(model.provenance)] if w),
+                        model_warnings=model_warnings,
                     )
                 )
         provenance = {

@@ -287,10 +287,11 @@ def prior_rows(
         anchor_w *= max(0.0, 1.0 - left_inliers / config.left_thigh_observes_inliers)
     lever = np.array([1.0, 1, 1] + [LEVER_M] * (n - 3))
     rows_A, rows_r, rows_w = [], [], []
+    Rp = rotvec_to_matrix(q[3:6])
+    Rp_t = Rp.T  # rows: the pelvis's own axes (X anterior, Y superior, Z lateral)
     if q_anchor is not None and anchor_w > 0:
         # the pelvis yaw (about its superior Y axis) is not observed from a lateral view:
         # without an anchor it creeps (static trial: 1.2 deg in 2 s)
-        Rp_t = rotvec_to_matrix(q[3:6]).T
         e_local = Rp_t @ increment_between(q_anchor, q)[3:6]
         A = np.zeros((1, n))
         A[0, 3:6] = LEVER_M * Rp_t[1]
@@ -300,8 +301,7 @@ def prior_rows(
     if tilt_ref_rotvec is not None and config.pelvis_hold_tilt_weight > 0:
         # an unseen pelvis returns to the tilt it had when seen: held at its prediction, a
         # tilt that drifted while the hip was flexed deep (no hold) would stay
-        Rp_t = rotvec_to_matrix(q[3:6]).T
-        R = rotvec_to_matrix(q[3:6]) @ rotvec_to_matrix(tilt_ref_rotvec).T
+        R = Rp @ rotvec_to_matrix(tilt_ref_rotvec).T
         A = np.zeros((1, n))
         A[0, 3:6] = LEVER_M * Rp_t[2]
         rows_A.append(A)
@@ -320,8 +320,7 @@ def prior_rows(
             w[4] = max(config.left_thigh_yaw_prior_weight, config.temporal_prior_weight) * scale
         A = np.diag(lever)
         r = lever * e
-        # pelvis rows about the pelvis's own axes (X anterior, Y superior, Z lateral)
-        Rp_t = rotvec_to_matrix(q[3:6]).T
+        # pelvis rows about the pelvis's own axes
         A[3:6, 3:6] = LEVER_M * Rp_t
         r[3:6] = LEVER_M * (Rp_t @ e[3:6])
         rows_A.append(A)
