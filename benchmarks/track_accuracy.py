@@ -180,7 +180,8 @@ def simulate_case(motion: str, size: str, level: str, *, fps: float | None = Non
 
 
 def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> SimulatedCase:
-    """simulate_case, pickled under ``cache`` (a directory) when given."""
+    """simulate_case, pickled under ``cache`` (a directory) when given (the model is built
+    again from the scan on every load: about a second)."""
     if not cache:
         return simulate_case(motion, size, level, **kw)
     import pickle
@@ -195,7 +196,12 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
         key += "-camera" + ",".join(f"{v:g}" for v in kw["camera"])
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
-        return SimulatedCase(**pickle.loads(path.read_bytes()))
+        # the trial's clouds are kept; the model is built again from the (deterministic)
+        # scan, so that a changed model build or MODEL_CONFIG is never served stale
+        case = SimulatedCase(**pickle.loads(path.read_bytes()))
+        effects = effects_preset(level, **(kw.get("overrides") or {}))
+        _, model = scan_model(build_body(size), size, effects, kw.get("seed", 0))
+        return dataclasses.replace(case, model=model)
     case = simulate_case(motion, size, level, **kw)
     path.parent.mkdir(parents=True, exist_ok=True)
     fields = {f.name: getattr(case, f.name) for f in dataclasses.fields(case)}
