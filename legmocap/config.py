@@ -80,7 +80,10 @@ class ModelConfig:
     )
     knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
     ankle_plane_margin_m: float = _opt(
-        0.03, "points this close to the ankle plane are dropped", ge=0
+        0.015,
+        "points this close to the ankle plane are dropped (3 cm cut the foot's lateral top "
+        "off when a malleolus was marked low)",
+        ge=0,
     )
     pelvis_top_above_asis_m: float = _opt(
         0.06, "pelvis cut height above mid-ASIS when no navel landmark is given", ge=0

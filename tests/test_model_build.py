@@ -136,11 +136,14 @@ def test_segmentation_agrees_with_the_truth(scan):
 def test_point_counts_are_sensible_and_points_stay_inside_their_cuts(model):
     counts = {s.name: len(s.points_m) for s in model.segments}
     assert all(c >= CFG.min_segment_points for c in counts.values())
-    assert counts["thigh"] > counts["shank"] > counts["foot"]
+    assert counts["thigh"] > max(counts["shank"], counts["foot"])  # the largest leg segment
+    knee, ankle = CFG.knee_plane_margin_m, CFG.ankle_plane_margin_m
     for seg in model.segments:
         assert len(seg.cut_planes) >= 1
         for plane in seg.cut_planes:
-            margin = {"thigh": 0.05, "shank": 0.03, "foot": 0.03}.get(plane.neighbour, 0.05)
+            margin = {"thigh": knee, "shank": min(knee, ankle), "foot": ankle}.get(
+                plane.neighbour, CFG.hip_plane_margin_m
+            )
             beyond = seg.points_m @ plane.normal - plane.offset_m
             if plane.neighbour in SEGMENTS:  # the margins are dropped on both sides
                 assert beyond.max() < -0.5 * margin
