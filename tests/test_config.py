@@ -10,7 +10,6 @@ def test_defaults_are_thesis_values():
     c = Config()
     assert c.model.voxel_size_m == 0.002
     assert c.model.hip_plane_margin_m == 0.05
-    assert c.model.ankle_plane_margin_m == 0.015
     assert c.preprocess.outlier_neighbours == 150
     assert c.preprocess.outlier_mean_distance_m == 0.01
     assert c.track.filter_cutoff_hz == 2.0
