@@ -81,8 +81,8 @@ class ModelConfig:
     knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
     ankle_plane_margin_m: float = _opt(
         0.015,
-        "points this close to the ankle plane are dropped (3 cm cut the foot's lateral top "
-        "off when a malleolus was marked low)",
+        "points this close to the ankle plane are dropped (a wider margin cuts the foot's "
+        "lateral top off when a malleolus is marked low)",
         ge=0,
     )
     pelvis_top_above_asis_m: float = _opt(
