@@ -402,6 +402,20 @@ class TrackConfig:
         "pelvis and thigh (the hip) are measured, the knee and ankle are not (the chain "
         "carries their prediction)",
     )
+    silhouette_knee: bool = _opt(
+        True,
+        "a frame fitted without its shank places the knee by the blurred shank's image-plane "
+        "silhouette (the knee swept for the fewest shank and foot points on background seen "
+        "behind them) and holds the ankle at its last measured value; False: both held at "
+        "their prediction. Either way they are marked not measured",
+    )
+    max_silhouette_free_fraction: float = _opt(
+        0.25,
+        "the silhouette's knee is taken when at most this fraction of the shank's and "
+        "foot's camera-facing points then lies on background seen behind them",
+        ge=0,
+        le=1,
+    )
     max_segment_rmse_m: float = _opt(
         0.008,
         "a frame fails when the thigh's, shank's or foot's RMS residual (of its data "

@@ -357,3 +357,40 @@ def test_a_blurred_shank_leaves_the_hip_measured_or_fails_the_frame(
         # image show the limb
         assert searched == [0.0], searched
     assert_tracked_again(out, 4)
+
+
+def _knee_reversing(model, i):
+    """Frame i of a swing whose knee extends at 10 deg a frame for four frames and then
+    reverses at 20 deg a frame: a constant-velocity prediction runs the other way."""
+    knee = 30.0 + 10.0 * min(i, 3) - 20.0 * max(0, i - 3)
+    return pose(model, (30.0, 3.0, 4.0), max(knee, 5.0), 5.0)
+
+
+@pytest.mark.parametrize("silhouette", [True, False])
+def test_a_blurred_shank_gets_its_knee_from_its_silhouette(leg, silhouette):
+    """Frames fitted without their blurred shank (``fit_thigh_without_shank``) place the
+    knee by the shank's image-plane silhouette (``silhouette_knee``): the unread pixels
+    the limb left, with the background seen around them. The knee and ankle stay marked
+    not measured; off, the knee is the prediction's, which runs on the wrong way."""
+    model, dense = leg
+    rng = np.random.default_rng(8)
+    tracker = Tracker(model, TrackConfig(silhouette_knee=silhouette), INTRINSICS,
+                      floor_plane=FLOOR)  # fmt: skip
+    knee_err = {}
+    for i in range(9):
+        q = _knee_reversing(model, i)
+        cloud = render_cloud(model, dense, q, time_s=i / 30, noise_m=0.0015, rng=rng)
+        if i in (4, 5):
+            cloud = _blur(model, dense, q, cloud, segments=(2, 3), keep=0.1)
+        f = tracker.step(cloud)
+        assert f.tracked, (i, f.status)
+        knee_err[i] = float(np.degrees(abs(f.q[9] - q[9])))
+        if i in (4, 5):
+            assert not np.any(f.segment_observed[2:]), (i, f.segment_observed)
+            assert abs(f.q[10] - q[10]) < np.radians(TOL_DEG)  # held at the last measured
+    blurred = [knee_err[4], knee_err[5]]
+    if silhouette:
+        assert max(blurred) < 5.0, knee_err
+    else:
+        assert min(blurred) > 15.0, knee_err
+    assert knee_err[8] < TOL_DEG, knee_err  # seen and fitted again

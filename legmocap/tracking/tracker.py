@@ -29,7 +29,8 @@
 * a frame that still fails with its shank on pixels without a reading is fitted again
   without the shank and foot (``fit_thigh_without_shank``): tracked with the hip flexion
   and adduction measured, ``segment_observed[2:]`` False (the hip rotation, knee and ankle
-  held at their prediction, not measured);
+  not measured: the hip rotation held at its prediction, the knee placed by the blurred
+  shank's silhouette, ``silhouette.py``, the ankle held at its last measured value);
 * an empty cloud is ``no_data`` (q NaN) and does not move the prediction.
 """
 
@@ -56,7 +57,8 @@ from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import config_index, without_segments
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
 from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
-from legmocap.tracking.terms import frame_data
+from legmocap.tracking.silhouette import hinge_from_silhouette
+from legmocap.tracking.terms import JOINT_LIMITS_RAD, frame_data
 
 __all__ = ["FrameFit", "Tracker", "STATUSES"]
 
@@ -622,7 +624,33 @@ class Tracker:
                            tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
             if self._thigh_ok(res):
                 good.append(res)
-        return best_of(good) if good else None
+        return self._place_blurred_shank(frame, best_of(good)) if good else None
+
+    def _place_blurred_shank(self, frame, res: SolveResult) -> SolveResult:
+        """The fit without the shank with its knee placed by the blurred shank's silhouette
+        (``silhouette_knee``; ``silhouette.hinge_from_silhouette`` over the shank's and
+        foot's samples) and its ankle held at the last measured value. The prediction's
+        knee and ankle extrapolate the swing's speed into the unseen frames (realistic kick
+        at 15 Hz: 20-53 deg off at the knee, 65-140 at the ankle, which the next frame's
+        fit had to recover from); the silhouette's knee is 1-16 deg off there. Both stay
+        marked not measured."""
+        cfg = self.config
+        if not cfg.silhouette_knee:
+            return res
+        q = res.q.copy()
+        if self._ankle_ref is not None:
+            q[ANKLE_COORDINATE] = self._ankle_ref[1]
+        if frame.depth_m is not None and frame.foreground is not None:
+            sweep = hinge_from_silhouette(
+                self.model, self.index, frame.depth_m, frame.foreground, self.intrinsics, q,
+                KNEE_COORDINATE, (2, 3), tuple(JOINT_LIMITS_RAD[KNEE_COORDINATE - 6]),
+                cfg.free_space_margin_m,
+            )  # fmt: skip
+            if sweep is not None and sweep.violations <= (
+                cfg.max_silhouette_free_fraction * sweep.n_samples
+            ):
+                q[KNEE_COORDINATE] = sweep.value
+        return replace(res, q=q)
 
     def _thigh_ok(self, res: SolveResult) -> bool:
         """Whether a fit without the shank is good: the thigh passes the checks of a full
