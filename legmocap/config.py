@@ -399,8 +399,8 @@ class TrackConfig:
         True,
         "a frame that fails with its shank blurred (more than max_limb_unread_fraction of "
         "it on pixels without a reading) is fitted again without the shank and foot: the "
-        "pelvis and thigh (the hip) are measured, the knee and ankle are not (the chain "
-        "carries their prediction)",
+        "pelvis and thigh (the hip) are measured, the hip rotation, knee and ankle are not "
+        "(held at their prediction, or placed: silhouette_knee)",
     )
     silhouette_knee: bool = _opt(
         True,

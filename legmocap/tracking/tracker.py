@@ -491,7 +491,7 @@ class Tracker:
             res, status = without_shank, "reinitialised"
         seen = self._observed(res.stats, res.q)
         if without_shank is not None:
-            seen[2:] = False  # hip rotation, knee and ankle: the prediction's, not measured
+            seen[2:] = False  # hip rotation, knee and ankle: held or placed, not measured
         elif seen[3]:
             self._ankle_ref = (time_s, float(res.q[ANKLE_COORDINATE]))
         elif (
@@ -604,8 +604,9 @@ class Tracker:
         ``closest.without_segments``); the hip rotation, knee and ankle held at their
         prediction (the thigh's near-circular section does not show its rotation, the shank
         does: free, it turned 8-18 deg). From the prediction and from the last good pose,
-        the better fit that passes :meth:`_thigh_ok`; None when neither does (or no
-        prediction, or the option is off)."""
+        the better fit that passes :meth:`_thigh_ok`, its knee and ankle then placed
+        (:meth:`_place_blurred_shank`); None when neither does (or no prediction, or the
+        option is off)."""
         cfg = self.config
         if q_pred is None or not cfg.fit_thigh_without_shank or cfg.solver != "lm":
             return None
@@ -631,9 +632,9 @@ class Tracker:
         (``silhouette_knee``; ``silhouette.hinge_from_silhouette`` over the shank's and
         foot's samples) and its ankle held at the last measured value. The prediction's
         knee and ankle extrapolate the swing's speed into the unseen frames (realistic kick
-        at 15 Hz: 20-53 deg off at the knee, 65-140 at the ankle, which the next frame's
-        fit had to recover from); the silhouette's knee is 1-16 deg off there. Both stay
-        marked not measured."""
+        at 15 Hz: 20-54 deg off at the knee, 66-142 at the ankle, which the next frame's
+        fit had to recover from); the silhouette's knee is 1.3-16 deg off there, the held
+        ankle 0.4-7. Both stay marked not measured."""
         cfg = self.config
         if not cfg.silhouette_knee:
             return res
@@ -643,7 +644,7 @@ class Tracker:
         if frame.depth_m is not None and frame.foreground is not None:
             sweep = hinge_from_silhouette(
                 self.model, self.index, frame.depth_m, frame.foreground, self.intrinsics, q,
-                KNEE_COORDINATE, (2, 3), tuple(JOINT_LIMITS_RAD[KNEE_COORDINATE - 6]),
+                KNEE_COORDINATE, (2, 3), tuple(JOINT_LIMITS_RAD[KNEE_COORDINATE - 6]),  # q[6:]
                 cfg.free_space_margin_m,
             )  # fmt: skip
             if sweep is not None and sweep.violations <= (
