@@ -5,7 +5,8 @@ stepping; two body sizes) at the ``clean`` level (Kinect noise only, 30 Hz) and 
 ``realistic`` level (every effect on, 15 Hz), and prints per angle: RMS, mean difference, SD of
 difference, peak difference, Pearson r (degrees, raw per-frame angles of the tracked q), the
 landmark RMSE in mm and the fraction of frames tracked, then a summary with one line per
-case. ``--effects`` adds one line per realism effect (switched on alone on one case) saying
+case and the count of cases met (and of those that missed only on the fractions tracked or
+measured). ``--effects`` adds one line per realism effect (switched on alone on one case) saying
 what it costs.
 
 Where the sensor's depth offset is simulated, the lab's calibration is too: ``calibrate-depth``
@@ -407,6 +408,18 @@ def print_case(r: CaseResult, level: str) -> bool:
     return _print_table(r, level, filtered=True) or ok_raw
 
 
+def angles_met(s: np.ndarray, r: CaseResult, level: str) -> bool:
+    """Whether the angle statistics s (5, 5: RMS, mean, SD, peak, r per angle) and the
+    landmark RMSE meet the level's targets, on the frames that measured them (the tracked
+    and measured fractions aside)."""
+    if level == "clean":
+        return bool(np.all(s[:, 0] <= TARGETS["clean_rms"]))
+    return bool(
+        np.all(s[:, 2] <= TARGETS["real_sd"]) and np.all(s[:, 0] <= TARGETS["real_rms"])
+        and r.landmark_rmse_mm <= TARGETS["lm_mm"]
+    )  # fmt: skip
+
+
 def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     s = angle_stats(r, filtered)
     if not filtered:
@@ -425,13 +438,7 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     print(f"  {kind}\n  {'angle':<24}{'RMS':>7}{'mean':>7}{'SD':>7}{'peak':>7}{'r':>7}")
     for k, name in enumerate(ANGLES):
         print(f"  {name:<24}" + "".join(f"{v:7.2f}" for v in s[k]))
-    if level == "clean":
-        ok = bool(np.all(s[:, 0] <= TARGETS["clean_rms"]))
-    else:
-        ok = bool(
-            np.all(s[:, 2] <= TARGETS["real_sd"]) and np.all(s[:, 0] <= TARGETS["real_rms"])
-            and r.landmark_rmse_mm <= TARGETS["lm_mm"]
-        )  # fmt: skip
+    ok = angles_met(s, r, level)
     ok = ok and min(r.tracked_fraction, r.ankle_fraction) >= TARGETS["tracked"]
     print(f"  targets met: {'yes' if ok else 'NO'}")
     return ok
@@ -549,7 +556,7 @@ def main(argv: list[str] | None = None) -> int:
                 if axis is not None:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
-                summary.append((r, print_case(r, level)))
+                summary.append((r, print_case(r, level), level))
                 rms, mean = placement_floor(sc)
                 print("  placement floor (the model's landmarks moved with the true segments),"
                       " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
@@ -586,7 +593,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def print_summary(summary: list[tuple[CaseResult, bool]]) -> None:
+def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:
     """One line per case: raw per-frame RMS and SD of the five angles (deg), landmark RMSE,
     the fractions tracked and with the knee and ankle measured, the tracking CPU time,
     and whether the case met its targets (raw or filtered, as in its own table)."""
@@ -594,13 +601,20 @@ def print_summary(summary: list[tuple[CaseResult, bool]]) -> None:
         "\nsummary (raw per-frame, deg: RMS of hip flexion, adduction, rotation, knee, "
         "ankle | their SD | landmark RMSE, tracked, knee and ankle measured, CPU ms a frame)"
     )
-    for r, ok in summary:
+    for r, ok, _ in summary:
         s = angle_stats(r)
         print(f"{r.name:<28}" + "".join(f"{v:6.2f}" for v in s[:, 0]) + " |"
               + "".join(f"{v:5.1f}" for v in s[:, 2])
               + f" | {r.landmark_rmse_mm:5.1f} mm {100 * r.tracked_fraction:5.1f} % "
               f"k{100 * r.knee_fraction:5.1f} a{100 * r.ankle_fraction:5.1f} "
               f"{r.ms_per_frame:6.1f} ms  {'met' if ok else 'MISSED'}")  # fmt: skip
+    # which misses are the fractions alone (the ankle of a blurred foot, a blurred shank)
+    only = [r.name for r, ok, level in summary if not ok and any(
+        angles_met(angle_stats(r, f), r, level) for f in (False, True))]  # fmt: skip
+    met = sum(ok for _, ok, _ in summary)
+    print(f"targets met: {met} of {len(summary)}; missed only on the fractions tracked or "
+          f"measured (the angles and landmarks within target on the frames measured): "
+          f"{len(only)}" + (f" ({', '.join(only)})" if only else ""))  # fmt: skip
 
 
 if __name__ == "__main__":
