@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from legmocap.geometry.camera import KINECT_V2_DEPTH, CameraIntrinsics
 from legmocap.geometry.rotations import (
@@ -301,7 +302,7 @@ def render_cloud(
             wall[:, : keep_columns[0]] = False
             wall[:, keep_columns[1] :] = False
         depth[wall] = background_m
-    rays = intrinsics.pixel_rays()[fg]
+    rays = INTRINSICS.pixel_rays()[fg]
     zf = depth[fg]
     points = np.column_stack([rays[:, 0] * zf, rays[:, 1] * zf, zf])
     return ProcessedCloud(
@@ -346,3 +347,24 @@ def finite_difference_jacobians(model: ArticulatedModel, q: np.ndarray, poses_at
             np.testing.assert_allclose(J[:, :, j], num, atol=2e-6)
         out.append(J)
     return out
+
+
+def blur_cloud(model, dense, q, cloud: ProcessedCloud, segments=(3,), keep=0.0) -> ProcessedCloud:
+    """The cloud with the pixels of ``segments`` (grown by 2 px) read as nothing but a random
+    share ``keep`` of them: a foot (or shank) blurred by a fast swing after the
+    motion-artifact mask of the frame processing."""
+    poses = forward_kinematics(model, q)
+    pts = [transform_points(poses[k], dense[model.segments[k].name][0]) for k in segments]
+    u, v = INTRINSICS.project(np.concatenate(pts))
+    mask = np.zeros(cloud.depth_m.shape, bool)
+    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+    ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
+    mask[vi[ok], ui[ok]] = True
+    mask = binary_dilation(mask, iterations=2)
+    mask &= np.random.default_rng(1).random(mask.shape) >= keep
+    depth = np.where(mask, 0.0, cloud.depth_m).astype(np.float32)
+    fg = cloud.foreground & ~mask
+    rays = INTRINSICS.pixel_rays()[fg]
+    z = depth[fg].astype(float)
+    points = np.column_stack([rays[:, 0] * z, rays[:, 1] * z, z])
+    return ProcessedCloud(points, None, depth, fg, cloud.time_s)

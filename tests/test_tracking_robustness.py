@@ -8,16 +8,15 @@ import pytest
 from _tracking_fixtures import (
     INTRINSICS,
     ProcessedCloud,
+    blur_cloud,
     empty_cloud,
     make_model,
     pose,
     render_cloud,
 )
-from scipy.ndimage import binary_dilation
 
 import legmocap.tracking.tracker as tracker_module
 from legmocap.config import TrackConfig
-from legmocap.geometry.rotations import transform_points
 from legmocap.models.articulated import forward_kinematics
 from legmocap.tracking import Tracker
 
@@ -261,27 +260,6 @@ def test_the_held_tilt_reference_is_the_median_of_the_seen_low_flexion_frames(le
     assert tracker._held_tilt_ref() is tracker._tilt_ref
 
 
-def _blur(model, dense, q, cloud: ProcessedCloud, segments=(3,), keep=0.0) -> ProcessedCloud:
-    """The cloud with the pixels of ``segments`` (grown by 2 px) read as nothing but a random
-    share ``keep`` of them: a foot (or shank) blurred by a fast swing after the
-    motion-artifact mask of the frame processing."""
-    poses = forward_kinematics(model, q)
-    pts = [transform_points(poses[k], dense[model.segments[k].name][0]) for k in segments]
-    u, v = INTRINSICS.project(np.concatenate(pts))
-    mask = np.zeros(cloud.depth_m.shape, bool)
-    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
-    ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
-    mask[vi[ok], ui[ok]] = True
-    mask = binary_dilation(mask, iterations=2)
-    mask &= np.random.default_rng(1).random(mask.shape) >= keep
-    depth = np.where(mask, 0.0, cloud.depth_m).astype(np.float32)
-    fg = cloud.foreground & ~mask
-    rays = INTRINSICS.pixel_rays()[fg]
-    z = depth[fg].astype(float)
-    points = np.column_stack([rays[:, 0] * z, rays[:, 1] * z, z])
-    return ProcessedCloud(points, None, depth, fg, cloud.time_s)
-
-
 def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
     """Frames whose foot the depth image does not see are tracked (hip and knee measured)
     with ``segment_observed[3]`` False, so that the ankle is not reported; the foot is seen
@@ -295,7 +273,7 @@ def test_a_blurred_foot_leaves_the_frame_tracked_without_the_ankle(leg):
         cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
         blurred = 4 <= i < 7
         if blurred:
-            cloud = _blur(model, dense, q, cloud)
+            cloud = blur_cloud(model, dense, q, cloud)
         f = tracker.step(cloud)
         assert f.tracked, (i, f.status)
         assert bool(f.segment_observed[3]) != blurred, (i, f.segment_observed)
@@ -334,7 +312,7 @@ def test_a_blurred_shank_leaves_the_hip_measured_or_fails_the_frame(
         q = motion(model, t)
         cloud = render_cloud(model, dense, q, time_s=t, noise_m=0.0015, rng=rng)
         if i in (4, 5):
-            cloud = _blur(model, dense, q, cloud, segments=(2, 3), keep=0.15)
+            cloud = blur_cloud(model, dense, q, cloud, segments=(2, 3), keep=0.15)
         f = tracker.step(cloud)
         err = np.degrees(np.abs(f.q[6:] - q[6:])) if f.tracked else np.full(5, np.nan)
         out.append(("blur" if i in (4, 5) else "ok", f.status, err.max() if f.tracked else np.nan))
@@ -381,7 +359,7 @@ def test_a_blurred_shank_gets_its_knee_from_its_silhouette(leg, silhouette):
         q = _knee_reversing(model, i)
         cloud = render_cloud(model, dense, q, time_s=i / 30, noise_m=0.0015, rng=rng)
         if i in (4, 5):
-            cloud = _blur(model, dense, q, cloud, segments=(2, 3), keep=0.1)
+            cloud = blur_cloud(model, dense, q, cloud, segments=(2, 3), keep=0.1)
         f = tracker.step(cloud)
         assert f.tracked, (i, f.status)
         knee_err[i] = float(np.degrees(abs(f.q[9] - q[9])))

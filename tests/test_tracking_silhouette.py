@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
-from scipy.ndimage import binary_dilation
+from _tracking_fixtures import INTRINSICS, blur_cloud, make_model, pose, render_cloud
 
 from legmocap.config import TrackConfig
-from legmocap.geometry.rotations import transform_points
-from legmocap.models.articulated import KNEE_COORDINATE, forward_kinematics
+from legmocap.models.articulated import KNEE_COORDINATE
 from legmocap.tracking.closest import config_index
 from legmocap.tracking.silhouette import hinge_from_silhouette
 from legmocap.tracking.terms import JOINT_LIMITS_RAD
@@ -22,20 +20,6 @@ def leg():
     return make_model(seed=3)
 
 
-def _unread_limb(model, dense, q, cloud):
-    """The depth and foreground with the shank's and foot's pixels (grown by 2 px) unread."""
-    poses = forward_kinematics(model, q)
-    pts = np.concatenate([transform_points(poses[k], dense[model.segments[k].name][0])
-                          for k in (2, 3)])  # fmt: skip
-    u, v = INTRINSICS.project(pts)
-    mask = np.zeros(cloud.depth_m.shape, bool)
-    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
-    ok = (ui >= 0) & (ui < mask.shape[1]) & (vi >= 0) & (vi < mask.shape[0])
-    mask[vi[ok], ui[ok]] = True
-    mask = binary_dilation(mask, iterations=2)
-    return np.where(mask, 0.0, cloud.depth_m), cloud.foreground & ~mask
-
-
 @pytest.mark.parametrize("start_off_deg", [-40.0, 25.0])
 def test_the_sweep_finds_the_knee_of_an_unread_shank(leg, start_off_deg):
     """With every shank and foot pixel unread, the background around them puts the knee
@@ -44,12 +28,12 @@ def test_the_sweep_finds_the_knee_of_an_unread_shank(leg, start_off_deg):
     q = pose(model, (35.0, 3.0, 4.0), 50.0, 5.0)
     cloud = render_cloud(model, dense, q, time_s=0.0, noise_m=0.0015,
                          rng=np.random.default_rng(2))  # fmt: skip
-    depth, fg = _unread_limb(model, dense, q, cloud)
+    blurred = blur_cloud(model, dense, q, cloud, segments=(2, 3))  # every pixel unread
     index = config_index(model, TrackConfig())
     start = q.copy()
     start[KNEE_COORDINATE] += np.radians(start_off_deg)
-    sweep = hinge_from_silhouette(model, index, depth, fg, INTRINSICS, start, KNEE_COORDINATE,
-                                  (2, 3), KNEE_LIMITS, 0.015)  # fmt: skip
+    sweep = hinge_from_silhouette(model, index, blurred.depth_m, blurred.foreground, INTRINSICS,
+                                  start, KNEE_COORDINATE, (2, 3), KNEE_LIMITS, 0.015)  # fmt: skip
     assert sweep is not None
     assert abs(np.degrees(sweep.value - q[KNEE_COORDINATE])) < 3.0, sweep
     assert sweep.violations <= 0.25 * sweep.n_samples, sweep

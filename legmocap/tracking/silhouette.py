@@ -39,12 +39,11 @@ RUN_SLACK = 1.0
 
 @dataclass(frozen=True)
 class HingeSweep:
-    """The result of a sweep: value (rad) the best run's centre; width_rad the run's width;
-    violations the (smoothed) count of samples on free space there; n_samples the
-    camera-facing samples of the swept segments in the image there."""
+    """The result of a sweep: value (rad) the best run's centre; violations the (smoothed)
+    count of samples on free space there; n_samples the camera-facing samples of the swept
+    segments in the image there."""
 
     value: float
-    width_rad: float
     violations: int
     n_samples: int
 
@@ -129,7 +128,6 @@ def hinge_from_silhouette(
     at = int(np.argmin(np.abs(values - centre)))
     return HingeSweep(
         value=float(centre),
-        width_rad=float(values[ends[k] - 1] - values[starts[k]]),
         violations=int(round(smooth[at])),
         n_samples=int(seen[at]),
     )
