@@ -129,9 +129,10 @@ class SimulatedCase:
     scan_landmarks_m: dict | None = None
 
 
-def scan_model(body, size: str, effects, seed: int, config: ModelConfig = MODEL_CONFIG):
+def scan_model(body, size: str, effects, seed: int, config: ModelConfig | None = None):
     """The subject's simulated scan (deterministic in the seed) and the model built from it
-    with ``config``."""
+    with ``config`` (default: MODEL_CONFIG)."""
+    config = config or MODEL_CONFIG
     scan = simulate_scan(body, effects, seed=seed)
     model = build_model(scan.points_m, scan.normals, scan.placed_landmarks, config,
                         subject_id=f"sim-{size}")  # fmt: skip
@@ -525,8 +526,22 @@ def main(argv: list[str] | None = None) -> int:
         help="build every model with [model] symmetric_pelvis_landmarks (the pelvis pairs made "
         "mirror images about the scan's midsagittal plane)",
     )
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="a [track] option for every case (repeatable; e.g. --set max_data_points=6000)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--model-set", action="append", default=[], metavar="KEY=VALUE",
+        help="a [model] option for every model built (repeatable; e.g. --model-set "
+        "hip_lateral_plane=false)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    global MODEL_CONFIG
+    MODEL_CONFIG = dataclasses.replace(MODEL_CONFIG, **overrides(ModelConfig, args.model_set))
     dur = 1.5 if args.quick else None
+    track_config = dataclasses.replace(
+        TrackConfig(), solver=args.solver, **overrides(TrackConfig, args.set)
+    )
     camera = None if args.camera is None else tuple(float(v) for v in args.camera.split(","))
     summary = []
     for level in [] if args.ablation else args.levels.split(","):
@@ -555,7 +570,7 @@ def main(argv: list[str] | None = None) -> int:
                     sc = dataclasses.replace(sc, model=model)
                 if axis is not None:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
-                r = track_case(sc, dataclasses.replace(TrackConfig(), solver=args.solver))
+                r = track_case(sc, track_config)
                 summary.append((r, print_case(r, level), level))
                 rms, mean = placement_floor(sc)
                 print("  placement floor (the model's landmarks moved with the true segments),"
@@ -591,6 +606,22 @@ def main(argv: list[str] | None = None) -> int:
     if summary:
         print_summary(summary)
     return 0
+
+
+def overrides(config_class: type, pairs: list[str]) -> dict:
+    """``KEY=VALUE`` strings -> fields of a config dataclass (TrackConfig, ModelConfig), each
+    value parsed as its field's type."""
+    fields = {f.name for f in dataclasses.fields(config_class)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(
+                f"{pair}: expected KEY=VALUE with KEY a {config_class.__name__} option"
+            )
+        kind = type(getattr(config_class(), key))
+        out[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+    return out
 
 
 def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:

@@ -78,6 +78,13 @@ class ModelConfig:
         " hip_plane_margin_m)",
         ge=0,
     )
+    hip_lateral_plane: bool = _opt(
+        False,
+        "lateral of RHJC, cut pelvis from thigh by the pelvis's transverse plane through RHJC"
+        " instead of the oblique hip plane, which rises laterally and gives the lateral hip"
+        " (the pelvis surface a lateral sensor sees) to the thigh and its margin (off: on the"
+        " realistic simulation it trades the arm's cost for the scan tissue's, docs/tracking.md)",
+    )
     knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
     ankle_plane_margin_m: float = _opt(
         0.015,

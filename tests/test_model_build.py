@@ -151,6 +151,44 @@ def test_point_counts_are_sensible_and_points_stay_inside_their_cuts(model):
                 assert beyond.max() < 1e-9
 
 
+def test_the_lateral_hip_plane_keeps_the_lateral_hip_with_the_pelvis(scan):
+    """The oblique hip plane rises laterally; with ``hip_lateral_plane`` the transverse one
+    keeps the lateral hip (what a sensor at the subject's side sees of the pelvis) with the
+    pelvis, and the model's points stay inside their cuts."""
+    points, normals, _, landmarks = scan
+    cfg = dataclasses.replace(CFG, hip_lateral_plane=True)
+    oblique = scan_labels(points, landmarks, CFG)
+    labels = scan_labels(points, landmarks, cfg)
+    model = build_model(points, normals, landmarks, cfg)
+    T = model.segment("pelvis").T_scan_segment
+    local = transform_points(np.linalg.inv(T), points)  # pelvis frame: Y up, Z right
+    hjc = transform_points(np.linalg.inv(T), joint_centres(landmarks)["RHJC"][None])[0]
+    height = local[:, 1] - hjc[1]
+    lateral_hip = (local[:, 2] > hjc[2] + 0.04) & (height > 0.06) & (height < 0.09)
+    assert lateral_hip.sum() > 200
+    assert np.mean(oblique[lateral_hip] == 0) < 0.1  # the thigh's margin
+    assert np.all(labels[lateral_hip] == 0)
+    # nothing else changes but the thigh's top and the groin below the transverse plane
+    changed = labels != oblique
+    assert np.all(local[changed, 1] > hjc[1] - CFG.hip_plane_margin_m - 0.01)
+    # the pelvis is cut by the transverse plane only, the thigh by both (margins dropped)
+    pelvis, thigh = model.segment("pelvis"), model.segment("thigh")
+    assert [c.neighbour for c in pelvis.cut_planes] == ["thigh", "trunk"]
+    assert [c.neighbour for c in thigh.cut_planes] == ["pelvis", "pelvis", "shank"]
+    for seg in (pelvis, thigh, model.left_thigh):
+        for c in seg.cut_planes:
+            assert (seg.points_m @ c.normal - c.offset_m).max() < 1e-9
+    for c in thigh.cut_planes[:2]:
+        assert (thigh.points_m @ c.normal - c.offset_m).max() < -0.5 * CFG.hip_plane_margin_m
+    # the pelvis lies above one of the thigh's two hip planes by the pelvis-side margin
+    local = transform_points(
+        np.linalg.inv(thigh.T_scan_segment) @ pelvis.T_scan_segment, pelvis.points_m
+    )
+    above = np.max([local @ c.normal - c.offset_m for c in thigh.cut_planes[:2]], axis=0)
+    assert above.min() > 0.5 * CFG.hip_plane_pelvis_margin_m
+    assert [c.neighbour for c in model.left_thigh.cut_planes] == ["pelvis", "left_shank", "pelvis"]
+
+
 def test_hip_margin_on_the_pelvis_side_is_separate(scan):
     points, _, _, landmarks = scan
     narrow = dataclasses.replace(CFG, hip_plane_pelvis_margin_m=0.02)

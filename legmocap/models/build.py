@@ -78,6 +78,14 @@ _SEGMENT_PLANES: dict[str, tuple[str, ...]] = {
     "shank": ("knee", "ankle"),
     "foot": ("ankle",),
 }
+#: with ``ModelConfig.hip_lateral_plane``: the thigh lies below both hip planes; the pelvis
+#: takes data above the transverse one (the lower of the two at its lateral side, which
+#: the sensor sees; medially it drops the groin's few hidden points)
+_SEGMENT_PLANES_LATERAL: dict[str, tuple[str, ...]] = {
+    **_SEGMENT_PLANES,
+    "pelvis": ("hip_lateral", "navel"),
+    "thigh": ("hip", "hip_lateral", "knee"),
+}
 
 
 def estimate_normals(points_m: np.ndarray, radius_m: float, max_neighbours: int = 16) -> np.ndarray:
@@ -181,6 +189,7 @@ def build_model(
     placed_centres = scan_joint_centres(lm)
     planes = transition_planes(lm, placed_centres, config, navel_height)
     labels = label_points(points_m, planes)
+    cuts = _SEGMENT_PLANES_LATERAL if "hip_lateral" in planes else _SEGMENT_PLANES
     labels = drop_limb_outliers(points_m, labels, placed_centres, config.limb_radius_factor)
     lm, symmetry = _pelvis_symmetry(points_m[labels == 0], points_m, normals, lm, config)
     centres = scan_joint_centres(lm)
@@ -218,7 +227,7 @@ def build_model(
                     n: transform_points(T_inv, positions[n][None])[0] for n in carried[name]
                 },
                 T_scan_segment=T,
-                cut_planes=tuple(_cut_plane(planes[p], name, T) for p in _SEGMENT_PLANES[name]),
+                cut_planes=tuple(_cut_plane(planes[p], name, T) for p in cuts[name]),
             )
         )
     check_segment_points(voxel_counts, config)
@@ -343,7 +352,9 @@ def _left_thigh(
         landmarks_m={},
         T_scan_segment=T,
         # the hip plane's beyond side is the left leg, the knee plane's before side the thigh
-        cut_planes=(_cut_plane(hip, "left_leg", T), _cut_plane(knee, "left_thigh", T)),
+        cut_planes=(_cut_plane(hip, "left_leg", T), _cut_plane(knee, "left_thigh", T))
+        # the transverse hip plane (its own mirror image) bounds it like the thigh
+        + tuple(_cut_plane(planes[p], "thigh", T) for p in ("hip_lateral",) if p in planes),
     )
 
 

@@ -7,6 +7,16 @@ The planes follow the thesis (the method's model build):
   midsagittal plane, below RHJC so that RPER -> RHJC rises laterally at
   ``ModelConfig.hip_plane_tilt_deg`` above the pelvis's mediolateral axis. The plane is
   mirrored about the midsagittal plane to cut the left thigh off the pelvis as well.
+- hip_lateral (``ModelConfig.hip_lateral_plane``): the pelvis's transverse plane through
+  RHJC, spanned by the mid-ASIS -> mid-PSIS direction and the pelvis's mediolateral axis.
+  It meets the hip plane along the antero-posterior line through RHJC. The thigh lies
+  below both planes and the pelvis above either: medially the oblique plane bounds the
+  groin as the thesis cut it, laterally the transverse one keeps the lateral hip between
+  the greater trochanter and the iliac crest (the pelvis surface a sensor at the subject's
+  side sees) with the pelvis, where the oblique plane, 4-5 cm above RHJC at the skin, gave
+  it to the thigh and its margin. The plane is its own mirror image (LHJC is RHJC
+  mirrored), so it bounds the left thigh too. In the tracker it is the pelvis's only hip
+  cut (the groin's points below it are dropped) and the thigh's second.
 - knee (thigh-shank): through RKJC, containing the RKNE -> RKJC (mediolateral) direction and
   as perpendicular as that allows to the thigh's long axis RKJC -> RHJC.
 - ankle (shank-foot): through RAJC, containing RANK -> RAJC and as perpendicular as that
@@ -91,7 +101,8 @@ def transition_planes(
     navel_height: float | None = None,
 ) -> dict[str, TransitionPlane]:
     """The seven planes (hip, hip_left, knee, knee_left, ankle, navel, midline) in the scan
-    frame (hip_left and knee_left: hip and knee mirrored about the midsagittal plane).
+    frame (hip_left and knee_left: hip and knee mirrored about the midsagittal plane), and
+    hip_lateral with ``config.hip_lateral_plane``.
 
     landmarks : name -> (3,) scan-frame landmarks (RPER and NAVEL optional);
     centres : RHJC, RKJC, RAJC (3,); navel_height : height (m) of the pelvis cut above
@@ -117,6 +128,11 @@ def transition_planes(
     lhjc = mid_asis + mirror @ (hjc - mid_asis)
     n_hip_left = mirror @ n_hip
 
+    # the pelvis's transverse plane through RHJC (contains the AP line the hip plane has)
+    n_lat = unit(np.cross(z_p, unit(mid_psis - mid_asis)))
+    if np.dot(n_lat, kjc - hjc) < 0:
+        n_lat = -n_lat
+
     n_knee = _orth(unit(hjc - kjc), landmarks["RKNE"] - kjc)
     n_knee = -n_knee  # toward the shank
     n_ankle = -_orth(unit(kjc - ajc), landmarks["RANK"] - ajc)  # toward the foot
@@ -131,7 +147,7 @@ def transition_planes(
     up = unit(hjc - ajc)
     del x_p
     hip_m, pelvis_m = config.hip_plane_margin_m, config.hip_plane_pelvis_margin_m
-    return {
+    planes = {
         "hip": TransitionPlane("hip", hjc, n_hip, hip_m, "pelvis", "thigh", pelvis_m),
         "hip_left": TransitionPlane(
             "hip_left", lhjc, n_hip_left, hip_m, "pelvis", "left_leg", pelvis_m
@@ -151,6 +167,11 @@ def transition_planes(
         "navel": TransitionPlane("navel", navel, up, 0.0, "pelvis", "trunk"),
         "midline": TransitionPlane("midline", mid_asis, z_p, 0.0, "left", "right"),
     }
+    if config.hip_lateral_plane:  # its own mirror image: LHJC is RHJC's
+        planes["hip_lateral"] = TransitionPlane(
+            "hip_lateral", hjc, n_lat, hip_m, "pelvis", "thigh", pelvis_m
+        )
+    return planes
 
 
 def label_points(points_m: np.ndarray, planes: dict[str, TransitionPlane]) -> np.ndarray:
@@ -160,8 +181,16 @@ def label_points(points_m: np.ndarray, planes: dict[str, TransitionPlane]) -> np
     m = {name: plane.margin_m for name, plane in planes.items()}
     right = d["midline"] >= 0.0
     d_hip = np.where(right, d["hip"], d["hip_left"])
-    pelvis = (d_hip < -planes["hip"].margin_before_m) & (d["navel"] <= 0.0)
-    leg = right & (d["hip"] > m["hip"])
+    above = d_hip < -planes["hip"].margin_before_m
+    below = d["hip"] > m["hip"]
+    if "hip_lateral" in planes:
+        # the thigh below both planes, the pelvis above either (and above the transverse
+        # one, its cut in the tracker: the groin's few points below it go)
+        lat = d["hip_lateral"]
+        above = (above | (lat < -planes["hip_lateral"].margin_before_m)) & (lat < 0.0)
+        below &= lat > m["hip_lateral"]
+    pelvis = above & (d["navel"] <= 0.0)
+    leg = right & below
     thigh = leg & (d["knee"] < -m["knee"])
     below_knee = leg & (d["knee"] > m["knee"])
     shank = below_knee & (d["ankle"] < -m["ankle"])
@@ -178,11 +207,15 @@ def left_thigh_mask(points_m: np.ndarray, planes: dict[str, TransitionPlane]) ->
     margins dropped), left of the midsagittal plane."""
     p = np.asarray(points_m, float)
     hip, knee = planes["hip_left"], planes["knee_left"]
-    return (
+    mask = (
         (planes["midline"].signed_distance(p) < 0.0)
         & (hip.signed_distance(p) > hip.margin_m)
         & (knee.signed_distance(p) < -knee.margin_m)
     )
+    if "hip_lateral" in planes:
+        lat = planes["hip_lateral"]
+        mask &= lat.signed_distance(p) > lat.margin_m
+    return mask
 
 
 def voxel_average(
