@@ -323,10 +323,12 @@ def segment_errors(case: SimulatedCase, q: np.ndarray, i: int) -> np.ndarray:
 
 def run_case(motion: str, size: str, level: str, *, solver: str = "lm",
              duration_s: float | None = None, overrides: dict | None = None,
-             cache: str | None = None) -> CaseResult:  # fmt: skip
-    """Simulate, process and track one trial with the default configuration."""
+             cache: str | None = None, config: TrackConfig | None = None,
+             ) -> CaseResult:  # fmt: skip
+    """Simulate, process and track one trial with ``config`` (default: the default
+    configuration with ``solver``)."""
     case = cached_case(cache, motion, size, level, duration_s=duration_s, overrides=overrides)
-    return track_case(case, dataclasses.replace(TrackConfig(), solver=solver))
+    return track_case(case, config or dataclasses.replace(TrackConfig(), solver=solver))
 
 
 ABLATIONS = {
@@ -589,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r.ms_per_frame:5.1f} ms")  # fmt: skip
     if args.effects:
         case, size = args.effect_case.split("/")
-        base = run_case(case, size, "clean", solver=args.solver, duration_s=dur, cache=args.cache)
+        base = run_case(case, size, "clean", duration_s=dur, cache=args.cache, config=track_config)
         b = angle_stats(base)
         print(f"\nper-effect cost on {case}/{size} (each effect alone on top of clean; "
               "change of RMS per angle in deg, landmark RMSE, tracked):")  # fmt: skip
@@ -597,8 +599,8 @@ def main(argv: list[str] | None = None) -> int:
               + f"  {base.landmark_rmse_mm:6.1f} mm "
               f"{100 * base.tracked_fraction:5.1f} %")  # fmt: skip
         for eff in REALISM:
-            r = run_case(case, size, "clean", solver=args.solver, duration_s=dur,
-                         overrides={eff: True}, cache=args.cache)  # fmt: skip
+            r = run_case(case, size, "clean", duration_s=dur, overrides={eff: True},
+                         cache=args.cache, config=track_config)  # fmt: skip
             s = angle_stats(r)
             print(f"  {eff:<22}" + "".join(f"{v:+7.2f}" for v in s[:, 0] - b[:, 0])
                   + f"  {r.landmark_rmse_mm:6.1f} mm {100 * r.tracked_fraction:5.1f} % "

@@ -79,11 +79,11 @@ class ModelConfig:
         ge=0,
     )
     hip_lateral_plane: bool = _opt(
-        False,
+        True,
         "lateral of RHJC, cut pelvis from thigh by the pelvis's transverse plane through RHJC"
         " instead of the oblique hip plane, which rises laterally and gives the lateral hip"
-        " (the pelvis surface a lateral sensor sees) to the thigh and its margin (off: on the"
-        " realistic simulation it trades the arm's cost for the scan tissue's, docs/tracking.md)",
+        " (the pelvis surface a lateral sensor sees) to the thigh and its margin (false: the"
+        " thesis's oblique plane alone)",
     )
     knee_plane_margin_m: float = _opt(0.05, "points this close to the knee plane are dropped", ge=0)
     ankle_plane_margin_m: float = _opt(
@@ -245,6 +245,15 @@ class TrackConfig:
         "fit the model's left thigh too (default solver): seen in front of or behind the leg, "
         "it observes the pelvis's yaw, which the leg's lateral view barely does",
     )
+    tissue_offset_segments: str = _opt(
+        "thigh",
+        "segments (thigh, shank; comma-separated) whose surface the first good frame moves "
+        "along its normals to the trial's soft tissue, most mid-segment (tracking/tissue.py; "
+        "empty: the scan's surfaces as they are)",
+        choices=("", "thigh", "shank", "thigh,shank"),
+    )
+    tissue_offset_min_m: float = _opt(0.0005, "offsets smaller than this are not applied", ge=0)
+    tissue_offset_max_m: float = _opt(0.008, "offsets are clipped to this magnitude", gt=0)
     left_thigh_weight: float = _opt(
         1.0, "weight of the left thigh's data relative to a leg segment's", ge=0
     )
@@ -519,7 +528,8 @@ def _check_value(stage: str, f: dataclasses.Field, hint: Any, value: Any) -> Any
     rules = f.metadata
     if "choices" in rules and value not in rules["choices"]:
         raise ConfigError(
-            f"{key} must be one of {', '.join(map(str, rules['choices']))}, got {value!r}"
+            f"{key} must be one of {', '.join(str(c) or repr(c) for c in rules['choices'])},"
+            f" got {value!r}"
         )
     for rule, ok, word in (
         ("ge", lambda v, b: v >= b, ">="),

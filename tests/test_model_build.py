@@ -145,19 +145,21 @@ def test_point_counts_are_sensible_and_points_stay_inside_their_cuts(model):
                 plane.neighbour, CFG.hip_plane_margin_m
             )
             beyond = seg.points_m @ plane.normal - plane.offset_m
-            if plane.neighbour in SEGMENTS:  # the margins are dropped on both sides
+            if seg.name == "pelvis" and plane.neighbour == "thigh":
+                assert beyond.max() < 1e-9  # the transverse hip plane (margins: below)
+            elif plane.neighbour in SEGMENTS:  # the margins are dropped on both sides
                 assert beyond.max() < -0.5 * margin
             else:
                 assert beyond.max() < 1e-9
 
 
 def test_the_lateral_hip_plane_keeps_the_lateral_hip_with_the_pelvis(scan):
-    """The oblique hip plane rises laterally; with ``hip_lateral_plane`` the transverse one
-    keeps the lateral hip (what a sensor at the subject's side sees of the pelvis) with the
-    pelvis, and the model's points stay inside their cuts."""
+    """The oblique hip plane rises laterally; with ``hip_lateral_plane`` (the default) the
+    transverse one keeps the lateral hip (what a sensor at the subject's side sees of the
+    pelvis) with the pelvis, and the model's points stay inside their cuts."""
     points, normals, _, landmarks = scan
     cfg = dataclasses.replace(CFG, hip_lateral_plane=True)
-    oblique = scan_labels(points, landmarks, CFG)
+    oblique = scan_labels(points, landmarks, dataclasses.replace(CFG, hip_lateral_plane=False))
     labels = scan_labels(points, landmarks, cfg)
     model = build_model(points, normals, landmarks, cfg)
     T = model.segment("pelvis").T_scan_segment
@@ -335,8 +337,9 @@ def test_left_thigh_is_the_other_legs_top_in_a_frame_at_the_mirrored_hip_centre(
     mid_asis = 0.5 * (landmarks["RASI"] + landmarks["LASI"])
     lhjc = rhjc - 2 * np.dot(rhjc - mid_asis, z) * z
     np.testing.assert_allclose(T[:3, 3], lhjc, atol=1e-9)
-    # bounded by the mirrored hip plane (toward the pelvis) and knee plane, margins dropped
-    assert [p.neighbour for p in left.cut_planes] == ["pelvis", "left_shank"]
+    # bounded by the mirrored hip plane (toward the pelvis) and knee plane, and by the
+    # transverse hip plane (its own mirror image), margins dropped
+    assert [p.neighbour for p in left.cut_planes] == ["pelvis", "left_shank", "pelvis"]
     for plane in left.cut_planes:
         assert (left.points_m @ plane.normal - plane.offset_m).max() < -0.02
     # the left thigh changes nothing of the leg

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -137,7 +138,9 @@ def test_a_symmetrised_model_has_the_true_pelvis_frame(small_scan):
     z_err = np.degrees(np.arccos(_model_pelvis_frame(sym)[:, 2] @ truth[:, 2]))
     assert z_err < 0.3
     warn = placed.provenance["pelvis_symmetry"]["warning"]
-    assert "+3.6 deg" in warn and "symmetric_pelvis_landmarks = true" in warn
+    listed = float(re.search(r"list the pelvis frame ([+-][\d.]+) deg", warn).group(1))
+    assert listed == pytest.approx(3.68, abs=0.1)  # the frame's true list error: 3.68 deg
+    assert "symmetric_pelvis_landmarks = true" in warn
     entry = sym.provenance["pelvis_symmetry"]
     assert entry["symmetrised"] and "warning" not in entry
     assert entry["shift_mm"]["RASI"] == pytest.approx(entry["shift_mm"]["LASI"])
@@ -180,7 +183,7 @@ def test_model_build_warns_and_symmetrises_on_request(small_scan, tmp_path):
     run = CliRunner().invoke(cli, ["model", "build", str(scan), "-l", str(marks),
                                    "-o", str(tmp_path / "placed.h5")])  # fmt: skip
     assert run.exit_code == 0, run.output
-    assert "warning: the pelvis landmarks list the pelvis frame +3.6 deg" in run.stderr
+    assert "warning: the pelvis landmarks list the pelvis frame +3.7 deg" in run.stderr
     assert "pelvis landmarks: as placed" in run.stdout
     config = tmp_path / "sym.toml"
     config.write_text("[model]\nsymmetric_pelvis_landmarks = true\n")

@@ -50,15 +50,17 @@ from legmocap.models.articulated import (
     HIP_ROTATION_COORDINATE,
     KNEE_COORDINATE,
     N_COORDINATES,
+    SEGMENTS,
     ArticulatedModel,
 )
-from legmocap.tracking.chain import apply_increment, increment_between
+from legmocap.tracking.chain import apply_increment, chain_state, increment_between
 from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import config_index, without_segments
-from legmocap.tracking.initialise import best_of, initialise, local_hypotheses
+from legmocap.tracking.initialise import best_of, initialise, local_hypotheses, scan_pose_prior
 from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
 from legmocap.tracking.silhouette import hinge_from_silhouette
-from legmocap.tracking.terms import JOINT_LIMITS_RAD, frame_data
+from legmocap.tracking.terms import JOINT_LIMITS_RAD, correspondences, frame_data
+from legmocap.tracking.tissue import surface_offset_m, tissue_profile, with_surface_offset
 
 __all__ = ["FrameFit", "Tracker", "STATUSES"]
 
@@ -207,6 +209,40 @@ class Tracker:
         self._thigh_index = None
         #: the last tracked frame was fitted without its shank (lost in a swing's blur)
         self._shank_lost = False
+        #: segment -> offset (m) of its surface along its normals, set by the first good
+        #: frame (``tissue_offset_segments``; ``tracking/tissue.py``)
+        self.tissue_offsets_m: dict[str, float] = {}
+
+    def _adapt_tissue(self, frame, res: SolveResult) -> SolveResult:
+        """Move the configured segments' surfaces to the trial's soft tissue as the first
+        good fit measures it (``tissue.surface_offset_m``), then fit the frame again."""
+        cfg = self.config
+        names = [n.strip() for n in cfg.tissue_offset_segments.split(",") if n.strip()]
+        state = chain_state(self.model, res.q)
+        seg, _, dist, xm, nw = correspondences(state, self.index, frame.points, cfg)
+        offsets = {}
+        for name in names:
+            k = SEGMENTS.index(name)
+            T = state.poses[k]
+            share = tissue_profile(self.model, name, (xm - T[:3, 3]) @ T[:3, :3])
+            off, _ = surface_offset_m(frame.points, seg, dist, xm, nw, k, cfg, share)
+            if np.isfinite(off) and abs(off) >= cfg.tissue_offset_min_m:
+                offsets[name] = float(
+                    np.clip(off, -cfg.tissue_offset_max_m, cfg.tissue_offset_max_m)
+                )
+        self.tissue_offsets_m = offsets or {n: 0.0 for n in names}
+        if not offsets:
+            return res
+        log.info("soft tissue: %s", ", ".join(f"{n} {1e3 * v:+.1f} mm" for n, v in offsets.items()))
+        self.model = with_surface_offset(self.model, offsets)
+        self.index = config_index(self.model, cfg, left_thigh=cfg.left_thigh and cfg.solver == "lm")
+        self._thigh_index = None
+        # the first frame's last step again (initialise: the scan pose's weak pull on the hip
+        # adduction and rotation, which the pelvis yaw trades against)
+        again = solve_lm(self.model, self.index, frame, res.q, cfg, self.intrinsics,
+                         max_iterations=max(cfg.max_iterations, 30),
+                         pose_prior=scan_pose_prior(self.model, cfg))  # fmt: skip
+        return again if self._ok(again) else res
 
     # -- prediction -------------------------------------------------------------------
     def predict(self, time_s: float) -> tuple[np.ndarray | None, bool]:
@@ -463,6 +499,8 @@ class Tracker:
             res = initialise(self.model, self.index, frame, self.config, self.intrinsics, initial,
                              up=self.up)  # fmt: skip
             self._initialised = True
+            if self.config.tissue_offset_segments and not self.tissue_offsets_m and self._ok(res):
+                res = self._adapt_tissue(frame, res)
         else:
             q_pred, use_prior = self.predict(time_s)
             res = self._solve(frame, q_pred, q_pred if use_prior else None)

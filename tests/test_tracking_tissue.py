@@ -1,0 +1,93 @@
+"""The trial's soft-tissue offset of a segment's surface (tracking/tissue.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
+
+from legmocap.config import TrackConfig
+from legmocap.tracking import Tracker
+from legmocap.tracking.tissue import surface_offset_m, with_surface_offset
+
+FLOOR = np.array([0.0, -1.0, 0.0, 0.65])
+
+
+def _limb(radius_m: float, shift_m: np.ndarray, n: int = 4000, seed: int = 0):
+    """The camera-facing half of a vertical cylinder 1.5 m in front of the camera (camera
+    at the origin looking along +z): points (n, 3) and outward normals (n, 3)."""
+    rng = np.random.default_rng(seed)
+    phi = rng.uniform(-0.45 * np.pi, 0.45 * np.pi, n)  # 0: facing the camera
+    y = rng.uniform(-0.2, 0.2, n)
+    normal = np.column_stack([np.sin(phi), np.zeros(n), -np.cos(phi)])
+    axis = np.array([0.0, 0.0, 1.5])
+    return axis + shift_m + radius_m * normal + np.column_stack([0 * y, y, 0 * y]), normal
+
+
+@pytest.mark.parametrize("growth_mm", [-3.0, 0.0, 2.0])
+def test_a_growth_is_told_from_a_shift_toward_the_sensor(growth_mm):
+    model, normals = _limb(0.07, np.zeros(3))
+    shift = np.array([0.002, -0.001, -0.003])  # the fit's pose error, toward the sensor
+    rng = np.random.default_rng(2)
+    # each datum on the grown, shifted limb beside its model point, with Kinect-like noise
+    data = model + 1e-3 * growth_mm * normals + shift + rng.normal(0, 0.001, model.shape)
+    seg = np.ones(len(data), int)
+    dist = np.linalg.norm(data - model, axis=1)
+    off, used = surface_offset_m(data, seg, dist, model, normals, 1, TrackConfig())
+    assert used > 3000
+    assert 1e3 * off == pytest.approx(growth_mm, abs=0.25)
+    # a plain mean of the residuals would have taken the shift for tissue
+    naive = np.mean(np.einsum("ij,ij->i", normals, data - model))
+    assert abs(1e3 * naive - growth_mm) > 1.5
+
+
+def test_too_few_matches_give_no_offset():
+    model, normals = _limb(0.07, np.zeros(3), n=50)
+    seg = np.ones(50, int)
+    off, used = surface_offset_m(model, seg, np.zeros(50), model, normals, 1, TrackConfig())
+    assert np.isnan(off) and used == 0
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return make_model(seed=3)
+
+
+def test_the_offset_moves_only_the_named_segments_surface(leg):
+    model, _ = leg
+    moved = with_surface_offset(model, {"thigh": 0.003})
+    for a, b in zip(model.segments, moved.segments, strict=True):
+        expect = a.points_m + (0.003 * a.normals if a.name == "thigh" else 0.0)
+        np.testing.assert_allclose(b.points_m, expect)
+        np.testing.assert_array_equal(b.normals, a.normals)
+        assert b.landmarks_m.keys() == a.landmarks_m.keys()
+    assert moved.hip_in_pelvis_m is model.hip_in_pelvis_m
+
+
+def test_the_tracker_takes_a_thicker_thigh_from_its_first_frame(leg):
+    """The trial's thigh 3 mm thicker than the scan's: with ``tissue_offset_segments`` the
+    first good frame measures it and the frames are fitted with the grown thigh (what that
+buys is measured on the simulator: docs/tracking.md, session 16). (The test
+    renderer keeps the nearest of the 1.5 mm samples in each pixel, which reads every
+    surface about 2.5 mm toward the sensor: the offsets are compared with the same
+    renderer's unchanged thigh.)"""
+    model, dense = leg
+    pts, nrm = dense["thigh"]
+    thick = {**dense, "thigh": (pts + 0.003 * nrm, nrm)}
+    qs = [pose(model, hip_deg=(10 * i, -3, 2), knee_deg=15 * i) for i in range(4)]
+
+    def track(surfaces, config):
+        rng = np.random.default_rng(4)
+        tracker = Tracker(model, config, INTRINSICS, floor_plane=FLOOR)
+        fits = [tracker.step(render_cloud(model, surfaces, q, time_s=i / 30, noise_m=0.0015,
+                                          rng=rng)) for i, q in enumerate(qs)]  # fmt: skip
+        assert all(f.tracked for f in fits)
+        return tracker
+
+    on = TrackConfig(tissue_offset_segments="thigh")
+    same, grown, kept = track(dense, on), track(thick, on), track(thick, TrackConfig())
+    growth = grown.tissue_offsets_m["thigh"] - same.tissue_offsets_m["thigh"]
+    assert 1e3 * growth == pytest.approx(3.0, abs=0.5)
+    assert grown.model.segment("thigh").points_m is not model.segment("thigh").points_m
+    assert kept.tissue_offsets_m == {} and kept.model is model
