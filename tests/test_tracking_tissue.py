@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
 
 from legmocap.config import TrackConfig
 from legmocap.tracking import Tracker
-from legmocap.tracking.tissue import surface_offset_m, with_surface_offset
+from legmocap.tracking.tissue import surface_offset_m, tissue_profile, with_surface_offset
 
 FLOOR = np.array([0.0, -1.0, 0.0, 0.65])
 
@@ -58,23 +57,35 @@ def test_the_offset_moves_only_the_named_segments_surface(leg):
     model, _ = leg
     moved = with_surface_offset(model, {"thigh": 0.003})
     for a, b in zip(model.segments, moved.segments, strict=True):
-        expect = a.points_m + (0.003 * a.normals if a.name == "thigh" else 0.0)
+        if a.name == "thigh":
+            share = tissue_profile(model, "thigh", a.points_m)
+            expect = a.points_m + 0.003 * share[:, None] * a.normals
+        else:
+            expect = a.points_m
         np.testing.assert_allclose(b.points_m, expect)
         np.testing.assert_array_equal(b.normals, a.normals)
         assert b.landmarks_m.keys() == a.landmarks_m.keys()
     assert moved.hip_in_pelvis_m is model.hip_in_pelvis_m
 
 
+def test_the_tissue_profile_is_bone_at_the_joints_and_full_mid_segment(leg):
+    model, _ = leg
+    hip, knee = model.hip_in_thigh_m, model.knee_in_thigh_m
+    ends = np.stack([hip, knee, hip - 0.05 * (knee - hip), 0.5 * (hip + knee)])
+    np.testing.assert_allclose(tissue_profile(model, "thigh", ends), [0, 0, 0, 1], atol=1e-12)
+
+
 def test_the_tracker_takes_a_thicker_thigh_from_its_first_frame(leg):
-    """The trial's thigh 3 mm thicker than the scan's: with ``tissue_offset_segments`` the
-    first good frame measures it and the frames are fitted with the grown thigh (what that
-buys is measured on the simulator: docs/tracking.md, session 16). (The test
-    renderer keeps the nearest of the 1.5 mm samples in each pixel, which reads every
-    surface about 2.5 mm toward the sensor: the offsets are compared with the same
-    renderer's unchanged thigh.)"""
+    """The trial's thigh 3 mm thicker mid-thigh than the scan's: with ``tissue_offset_segments`` the
+        first good frame measures it and the frames are fitted with the grown thigh (what that
+    buys is measured on the simulator: docs/tracking.md, session 16). (The test
+        renderer keeps the nearest of the 1.5 mm samples in each pixel, which reads every
+        surface about 2.5 mm toward the sensor: the offsets are compared with the same
+        renderer's unchanged thigh.)"""
     model, dense = leg
-    pts, nrm = dense["thigh"]
-    thick = {**dense, "thigh": (pts + 0.003 * nrm, nrm)}
+    pts, nrm = dense["thigh"]  # in the thigh's frame, as the model's points
+    thick = {**dense, "thigh": (pts + 0.003 * tissue_profile(model, "thigh", pts)[:, None] * nrm,
+                                nrm)}  # fmt: skip
     qs = [pose(model, hip_deg=(10 * i, -3, 2), knee_deg=15 * i) for i in range(4)]
 
     def track(surfaces, config):
@@ -85,8 +96,9 @@ buys is measured on the simulator: docs/tracking.md, session 16). (The test
         assert all(f.tracked for f in fits)
         return tracker
 
-    on = TrackConfig(tissue_offset_segments="thigh")
-    same, grown, kept = track(dense, on), track(thick, on), track(thick, TrackConfig())
+    on, off = TrackConfig(), TrackConfig(tissue_offset_segments="")
+    assert on.tissue_offset_segments == "thigh"  # the default
+    same, grown, kept = track(dense, on), track(thick, on), track(thick, off)
     growth = grown.tissue_offsets_m["thigh"] - same.tissue_offsets_m["thigh"]
     assert 1e3 * growth == pytest.approx(3.0, abs=0.5)
     assert grown.model.segment("thigh").points_m is not model.segment("thigh").points_m

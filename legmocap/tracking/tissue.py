@@ -5,8 +5,8 @@ the same state (relaxed standing for the scan, muscles working in the trial; a f
 millimetres of girth). An articulated fit cannot take up a uniform growth of a segment:
 seen from the side, the segment's fit moves it toward or away from the sensor instead, and
 the joint centre it carries moves with it. Its neighbours then turn to follow: a thigh 3 mm
-too thick in the model lists a pelvis held by its lateral hip by about 2 deg
-(docs/tracking.md, "Measurements (session 16)").
+thinner in the model than in the trial lists a pelvis held by its lateral hip by about
+2 deg (docs/tracking.md, "Measurements (session 16)").
 
 A growth and a shift differ across the visible arc of a limb: a shift ``s`` toward the
 sensor moves a surface point along its normal by ``s cos(phi)`` (phi: the angle between the
@@ -77,18 +77,13 @@ def surface_offset_m(
     return float(sol[6]), int(m.sum())
 
 
-def with_surface_offset(
-    model: ArticulatedModel, offsets_m: dict[str, float], profiled: bool = True
-) -> ArticulatedModel:
-    """The model with the named segments' points moved by their offset along their normals,
-    times :func:`tissue_profile` when ``profiled`` (the landmarks, frames and joints as they
-    are)."""
+def with_surface_offset(model: ArticulatedModel, offsets_m: dict[str, float]) -> ArticulatedModel:
+    """The model with the named segments' points moved along their normals by their offset
+    times :func:`tissue_profile` (the landmarks, frames and joints as they are)."""
 
     def moved(s):
-        share = tissue_profile(model, s.name, s.points_m) if profiled else 1.0
-        return replace(
-            s, points_m=s.points_m + offsets_m[s.name] * np.reshape(share, (-1, 1)) * s.normals
-        )
+        share = tissue_profile(model, s.name, s.points_m)[:, None]
+        return replace(s, points_m=s.points_m + offsets_m[s.name] * share * s.normals)
 
     return replace(model, segments=tuple(
         moved(s) if offsets_m.get(s.name) else s for s in model.segments
