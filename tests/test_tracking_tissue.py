@@ -103,3 +103,31 @@ def test_the_tracker_takes_a_thicker_thigh_from_its_first_frame(leg):
     assert 1e3 * growth == pytest.approx(3.0, abs=0.5)
     assert grown.model.segment("thigh").points_m is not model.segment("thigh").points_m
     assert kept.tissue_offsets_m == {} and kept.model is model
+
+
+def test_a_resumed_trial_keeps_its_adapted_thigh(leg):
+    """``pipeline.track`` checkpoints the tracker's state and puts it back on a new tracker
+    when a run resumes: the grown thigh must come back with it."""
+    from legmocap.pipeline.track import _restore_tracker, _tracker_state
+
+    model, dense = leg
+    pts, nrm = dense["thigh"]
+    thick = {**dense, "thigh": (pts + 0.003 * tissue_profile(model, "thigh", pts)[:, None] * nrm,
+                                nrm)}  # fmt: skip
+    rng = np.random.default_rng(5)
+    clouds = [render_cloud(model, thick, pose(model, hip_deg=(8 * i, -3, 2), knee_deg=12 * i),
+                           time_s=i / 30, noise_m=0.0015, rng=rng) for i in range(5)]  # fmt: skip
+    whole = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    q_whole = [whole.step(c).q for c in clouds]
+    first = Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR)
+    for c in clouds[:2]:
+        first.step(c)
+    state = _tracker_state(first)
+    assert state is not None
+    resumed = _restore_tracker(Tracker(model, TrackConfig(), INTRINSICS, floor_plane=FLOOR), state)
+    assert resumed.tissue_offsets_m == whole.tissue_offsets_m and whole.tissue_offsets_m["thigh"]
+    np.testing.assert_array_equal(
+        resumed.model.segment("thigh").points_m, whole.model.segment("thigh").points_m
+    )
+    for c, q in zip(clouds[2:], q_whole[2:], strict=True):
+        np.testing.assert_allclose(resumed.step(c).q, q, atol=1e-9)

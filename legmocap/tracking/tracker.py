@@ -213,6 +213,28 @@ class Tracker:
         #: frame (``tissue_offset_segments``; ``tracking/tissue.py``)
         self.tissue_offsets_m: dict[str, float] = {}
 
+    # -- checkpoints (``pipeline.track`` resumes an interrupted run) ---------------------
+    def get_state(self) -> dict:
+        """The mutable state (picklable) of the trial so far: what the constructor does not
+        rebuild from (model, config, intrinsics, initial_q). The model's soft-tissue offsets
+        are in it; the adapted model and its indexes are rebuilt from them."""
+        rebuilt = {"model", "config", "intrinsics", "index", "initial_q", "_thigh_index"}
+        return {k: v for k, v in vars(self).items() if k not in rebuilt}
+
+    def set_state(self, state: dict) -> None:
+        """Put back a :meth:`get_state` on a freshly constructed tracker."""
+        vars(self).update(state)
+        offsets = {k: v for k, v in self.tissue_offsets_m.items() if v}
+        if offsets:
+            self._use_model(with_surface_offset(self.model, offsets))
+
+    def _use_model(self, model: ArticulatedModel) -> None:
+        """Track with ``model`` from now on (its indexes rebuilt)."""
+        cfg = self.config
+        self.model = model
+        self.index = config_index(model, cfg, left_thigh=cfg.left_thigh and cfg.solver == "lm")
+        self._thigh_index = None
+
     def _adapt_tissue(self, frame, res: SolveResult) -> SolveResult:
         """Move the configured segments' surfaces to the trial's soft tissue as the first
         good fit measures it (``tissue.surface_offset_m``), then fit the frame again."""
@@ -234,9 +256,7 @@ class Tracker:
         if not offsets:
             return res
         log.info("soft tissue: %s", ", ".join(f"{n} {1e3 * v:+.1f} mm" for n, v in offsets.items()))
-        self.model = with_surface_offset(self.model, offsets)
-        self.index = config_index(self.model, cfg, left_thigh=cfg.left_thigh and cfg.solver == "lm")
-        self._thigh_index = None
+        self._use_model(with_surface_offset(self.model, offsets))
         # the first frame's last step again (initialise: the scan pose's weak pull on the hip
         # adduction and rotation, which the pelvis yaw trades against)
         again = solve_lm(self.model, self.index, frame, res.q, cfg, self.intrinsics,
