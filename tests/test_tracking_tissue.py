@@ -75,17 +75,23 @@ def test_the_tissue_profile_is_bone_at_the_joints_and_full_mid_segment(leg):
     np.testing.assert_allclose(tissue_profile(model, "thigh", ends), [0, 0, 0, 1], atol=1e-12)
 
 
+def _thicker_thigh(model, dense, growth_m: float = 0.003) -> dict:
+    """The rendering surfaces with the thigh grown by growth_m mid-thigh (the profile of
+    ``tissue_profile``; the dense points are in the thigh's frame, as the model's)."""
+    pts, nrm = dense["thigh"]
+    share = tissue_profile(model, "thigh", pts)[:, None]
+    return {**dense, "thigh": (pts + growth_m * share * nrm, nrm)}
+
+
 def test_the_tracker_takes_a_thicker_thigh_from_its_first_frame(leg):
-    """The trial's thigh 3 mm thicker mid-thigh than the scan's: with ``tissue_offset_segments`` the
-        first good frame measures it and the frames are fitted with the grown thigh (what that
-    buys is measured on the simulator: docs/tracking.md, session 16). (The test
-        renderer keeps the nearest of the 1.5 mm samples in each pixel, which reads every
-        surface about 2.5 mm toward the sensor: the offsets are compared with the same
-        renderer's unchanged thigh.)"""
+    """The trial's thigh 3 mm thicker mid-thigh than the scan's: with
+    ``tissue_offset_segments`` the first good frame measures it and the frames are fitted
+    with the grown thigh (what that buys is measured on the simulator: docs/tracking.md,
+    session 16). The test renderer keeps the nearest of the 1.5 mm samples in each pixel,
+    which reads every surface about 2.5 mm toward the sensor: the offsets are compared with
+    the same renderer's unchanged thigh."""
     model, dense = leg
-    pts, nrm = dense["thigh"]  # in the thigh's frame, as the model's points
-    thick = {**dense, "thigh": (pts + 0.003 * tissue_profile(model, "thigh", pts)[:, None] * nrm,
-                                nrm)}  # fmt: skip
+    thick = _thicker_thigh(model, dense)
     qs = [pose(model, hip_deg=(10 * i, -3, 2), knee_deg=15 * i) for i in range(4)]
 
     def track(surfaces, config):
@@ -111,9 +117,7 @@ def test_a_resumed_trial_keeps_its_adapted_thigh(leg):
     from legmocap.pipeline.track import _restore_tracker, _tracker_state
 
     model, dense = leg
-    pts, nrm = dense["thigh"]
-    thick = {**dense, "thigh": (pts + 0.003 * tissue_profile(model, "thigh", pts)[:, None] * nrm,
-                                nrm)}  # fmt: skip
+    thick = _thicker_thigh(model, dense)
     rng = np.random.default_rng(5)
     clouds = [render_cloud(model, thick, pose(model, hip_deg=(8 * i, -3, 2), knee_deg=12 * i),
                            time_s=i / 30, noise_m=0.0015, rng=rng) for i in range(5)]  # fmt: skip

@@ -177,7 +177,6 @@ class Tracker:
             initial_q = np.asarray(initial_q, float)
             if initial_q.shape != (N_COORDINATES,) or not np.all(np.isfinite(initial_q)):
                 raise TrackingError(f"initial pose must be {N_COORDINATES} finite numbers")
-        self.model = model
         self.config = config
         self.intrinsics = intrinsics
         self.initial_q = initial_q
@@ -186,9 +185,7 @@ class Tracker:
             n = np.asarray(floor_plane, float)[:3]
             if np.linalg.norm(n) > 0:
                 self.up = n / np.linalg.norm(n)
-        self.index = config_index(
-            model, config, left_thigh=config.left_thigh and config.solver == "lm"
-        )
+        self._use_model(model)  # self.model, self.index
         self._rng = np.random.default_rng(0)
         self._good: list[tuple[float, np.ndarray]] = []  # (time_s, q) of recent good frames
         self._anchor: np.ndarray | None = None  # q of the trial's first good frame
