@@ -108,6 +108,9 @@ class CaseResult:
     #: (tracked frames, 4, 3) the tracker's own orientation error of each segment, deg
     #: (:func:`segment_errors`; NaN: not available, or the foot not seen)
     segment_error_deg: np.ndarray | None = None
+    #: (scored frames, 5) the placement's own angle error, deg, aligned with diff_deg
+    #: (:func:`placement_errors`; NaN where not computed)
+    placement_deg: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -191,7 +194,7 @@ def cached_case(cache: str | None, motion: str, size: str, level: str, **kw) -> 
 
     fps = kw.get("fps") or LEVEL_FPS.get(level, 30.0)
     key = (
-        f"v4-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
+        f"v5-{motion}-{size}-{level}-{fps:g}Hz-{kw.get('duration_s')}-s{kw.get('seed', 0)}-"
         + "-".join(kw.get("overrides") or {})
     )
     if kw.get("camera") is not None:
@@ -274,6 +277,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         est_f[ok] = np.degrees(angles_from_landmarks(m))
     est_f[unmeasured_angles(observed)] = np.nan
     keep = np.array([i not in case.dropped and i not in case.zero for i in range(T)])
+    placement = placement_errors(case)
     lm_rmse = float(np.sqrt(np.mean(np.concatenate(lm_err) ** 2)) * 1e3) if lm_err else np.nan
     return CaseResult(
         name=case.name,
@@ -291,6 +295,7 @@ def track_case(case: SimulatedCase, config: TrackConfig | None = None) -> CaseRe
         wrong_tracked=wrong,
         n_scored=scored,
         segment_error_deg=np.array(seg_err) if seg_err else None,
+        placement_deg=None if placement is None else placement[keep],
     )
 
 
@@ -299,7 +304,7 @@ def segment_errors(case: SimulatedCase, q: np.ndarray, i: int) -> np.ndarray:
     rotation between the tracked motion of the segment since the scan pose and its true
     motion (Kabsch of its true landmarks, scan -> frame), as a rotation vector about the
     segment's anatomical axes at the scan pose (X anterior, Y superior, Z lateral). The
-    landmark placement error, which the angles carry (:func:`placement_floor`), is not in
+    landmark placement error, which the angles carry (:func:`placement_errors`), is not in
     it: it says what the fit itself got wrong (pelvis list, tilt and yaw; the thigh's
     rotation about its long axis). NaN where the truth lacks the scan's landmarks."""
     model, tl, ts = case.model, case.truth.landmark_dict, case.scan_landmarks_m
@@ -373,9 +378,18 @@ def angle_stats(r: CaseResult, filtered: bool = False) -> np.ndarray:
     return out
 
 
-def placement_floor(case: SimulatedCase) -> tuple[np.ndarray, np.ndarray]:
-    """(RMS (5,), mean (5,)) angle error, deg, of the model's own landmarks moved exactly
-    with the true segments: per segment and frame, the true rigid motion from the scan
+def placement_floor(r: CaseResult) -> tuple[np.ndarray, np.ndarray]:
+    """(RMS (5,), mean (5,)) over the trial's frames of its :func:`placement_errors`."""
+    if r.placement_deg is None:
+        return np.full(5, np.nan), np.full(5, np.nan)
+    e = r.placement_deg[np.all(np.isfinite(r.placement_deg), axis=1)]
+    return np.sqrt(np.mean(e**2, axis=0)), e.mean(axis=0)
+
+
+def placement_errors(case: SimulatedCase) -> np.ndarray | None:
+    """(T, 5) angle error, deg, of the model's own landmarks moved exactly
+    with the true segments (NaN for frames that did not arrive; None without the truth's
+    scan landmarks): per segment and frame, the true rigid motion from the scan
     (Kabsch of the segment's true landmarks, scan -> frame) carries the model's scan-pose
     landmarks (placed on the scan with its 5 mm error, joint centres from them). It is what
     a perfect surface fit gives, the error a tracker cannot remove. (A least-squares fit
@@ -384,11 +398,11 @@ def placement_floor(case: SimulatedCase) -> tuple[np.ndarray, np.ndarray]:
     scan pose.)"""
     model, tl = case.model, case.truth.landmark_dict
     if case.scan_landmarks_m is None:
-        return np.full(5, np.nan), np.full(5, np.nan)
+        return None
     names, pos = marker_positions(model, forward_kinematics(model, model.q_scan))
     placed = dict(zip(names, pos, strict=False))
     true_scan = case.scan_landmarks_m
-    errors = []
+    errors = np.full((len(case.truth.angles_deg), 5), np.nan)
     for i, _ in case.clouds:
         if i in case.zero:
             continue
@@ -396,14 +410,13 @@ def placement_floor(case: SimulatedCase) -> tuple[np.ndarray, np.ndarray]:
         for seg in model.segments:
             common = [n for n in seg.landmarks_m if n in tl and n in true_scan]
             if len(common) < 3:
-                return np.full(5, np.nan), np.full(5, np.nan)
+                return None
             T = kabsch(np.stack([true_scan[n] for n in common]),
                        np.stack([tl[n][i] for n in common]))  # fmt: skip
             for n in seg.landmarks_m:
                 m[n] = T[:3, :3] @ placed[n] + T[:3, 3]
-        errors.append(np.degrees(angles_from_landmarks(m)) - case.truth.angles_deg[i])
-    e = np.array(errors)
-    return np.sqrt(np.mean(e**2, axis=0)), e.mean(axis=0)
+        errors[i] = np.degrees(angles_from_landmarks(m)) - case.truth.angles_deg[i]
+    return errors
 
 
 def print_case(r: CaseResult, level: str) -> bool:
@@ -574,7 +587,7 @@ def main(argv: list[str] | None = None) -> int:
                     sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
                 r = track_case(sc, track_config)
                 summary.append((r, print_case(r, level), level))
-                rms, mean = placement_floor(sc)
+                rms, mean = placement_floor(r)
                 print("  placement floor (the model's landmarks moved with the true segments),"
                       " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
                       + "  mean:" + "".join(f"{v:6.2f}" for v in mean))  # fmt: skip
@@ -641,6 +654,24 @@ def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:
               + f" | {r.landmark_rmse_mm:5.1f} mm {100 * r.tracked_fraction:5.1f} % "
               f"k{100 * r.knee_fraction:5.1f} a{100 * r.ankle_fraction:5.1f} "
               f"{r.ms_per_frame:6.1f} ms  {'met' if ok else 'MISSED'}")  # fmt: skip
+    print(
+        "\ntracking alone (raw per-frame diff minus the placement's own error, deg: RMS | SD;"
+        " within: the level's angle targets on these)"
+    )
+    alone = 0
+    for r, _, level in summary:
+        if r.placement_deg is None:
+            continue
+        d = r.diff_deg - r.placement_deg
+        rms = np.sqrt(np.nanmean(d**2, axis=0))
+        sd = np.nanstd(d, axis=0)
+        if level == "clean":
+            ok = bool(np.all(rms <= TARGETS["clean_rms"]))
+        else:
+            ok = bool(np.all(rms <= TARGETS["real_rms"]) and np.all(sd <= TARGETS["real_sd"]))
+        alone += ok
+        print(f"{r.name:<28}" + "".join(f"{v:6.2f}" for v in rms) + " |"
+              + "".join(f"{v:5.1f}" for v in sd) + ("  within" if ok else "  OUTSIDE"))  # fmt: skip
     # which misses are the fractions alone (the ankle of a blurred foot, a blurred shank)
     only = [r.name for r, ok, level in summary if not ok and any(
         angles_met(angle_stats(r, f), r, level) for f in (False, True))]  # fmt: skip
@@ -648,6 +679,7 @@ def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:
     print(f"targets met: {met} of {len(summary)}; missed only on the fractions tracked or "
           f"measured (the angles and landmarks within target on the frames measured): "
           f"{len(only)}" + (f" ({', '.join(only)})" if only else ""))  # fmt: skip
+    print(f"tracking alone within the angle targets: {alone} of {len(summary)}")
 
 
 if __name__ == "__main__":

@@ -105,8 +105,8 @@ scan_module = pytest.importorskip("legmocap.simulate.scan")
 
 @pytest.fixture(scope="module")
 def small_scan():
-    """The small body's realistic scan at the benchmark's seed 0, whose palpated ASIS list
-    the pelvis frame 3.6 deg."""
+    """The small body's realistic scan at the benchmark's seed 0, whose palpated ASIS and
+    PSIS list the pelvis frame -2.7 deg, yaw it -1.2 and tilt it 4.3."""
     from legmocap.simulate.body import build_body
     from legmocap.simulate.effects import effects_preset
 
@@ -124,6 +124,18 @@ def _turn_deg(a, b):
     return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1) / 2, -1, 1))))
 
 
+def _placed_errors_deg(scan):
+    """The placed ASIS and PSIS's pelvis frame against the true one, deg: (list, yaw) as the
+    build reports them (the frame's Z, RASI - LASI, rising and going anterior) and the
+    tilt (the turn about the true Z)."""
+    truth = pelvis_frame(scan.truth.landmarks_m)[0]
+    placed = pelvis_frame(scan.placed_landmarks)[0]
+    zx, zy, zz = truth.T @ placed[:, 2]
+    x = truth.T @ placed[:, 0]
+    tilt = np.degrees(np.arctan2(x[1], x[0]))
+    return np.degrees(np.arctan2(zy, zz)), np.degrees(np.arctan2(zx, zz)), tilt
+
+
 def test_a_symmetrised_model_has_the_true_pelvis_frame(small_scan):
     from legmocap.models.build import build_model
 
@@ -132,14 +144,18 @@ def test_a_symmetrised_model_has_the_true_pelvis_frame(small_scan):
     placed = build_model(scan.points_m, scan.normals, scan.placed_landmarks, ModelConfig())
     cfg = dataclasses.replace(ModelConfig(), symmetric_pelvis_landmarks=True)
     sym = build_model(scan.points_m, scan.normals, scan.placed_landmarks, cfg)
+    list_deg, yaw_deg, tilt_deg = _placed_errors_deg(scan)
+    assert max(abs(list_deg), abs(yaw_deg)) > 2.5  # this draw's placement: list -2.7 deg
     assert _turn_deg(_model_pelvis_frame(placed), truth) > 3.0
-    assert _turn_deg(_model_pelvis_frame(sym), truth) < 1.2  # the tilt's error stays
-    # the list and yaw go (the frame's Z back on the true one)
+    # the list and yaw go (the frame's Z back on the true one); the tilt's error stays
     z_err = np.degrees(np.arccos(_model_pelvis_frame(sym)[:, 2] @ truth[:, 2]))
     assert z_err < 0.3
+    assert _turn_deg(_model_pelvis_frame(sym), truth) == pytest.approx(abs(tilt_deg), abs=0.3)
     warn = placed.provenance["pelvis_symmetry"]["warning"]
-    listed = float(re.search(r"list the pelvis frame ([+-][\d.]+) deg", warn).group(1))
-    assert listed == pytest.approx(3.68, abs=0.1)  # the frame's true list error: 3.68 deg
+    found = re.search(r"list the pelvis frame ([+-][\d.]+) deg and yaw it ([+-][\d.]+)", warn)
+    # measured against the scan's midsagittal plane, not the true one: within 0.25 deg
+    assert float(found.group(1)) == pytest.approx(list_deg, abs=0.25)
+    assert float(found.group(2)) == pytest.approx(yaw_deg, abs=0.25)
     assert "symmetric_pelvis_landmarks = true" in warn
     entry = sym.provenance["pelvis_symmetry"]
     assert entry["symmetrised"] and "warning" not in entry
@@ -180,10 +196,13 @@ def test_model_build_warns_and_symmetrises_on_request(small_scan, tmp_path):
 
     scan = write_ply(tmp_path / "scan.ply", small_scan.points_m, small_scan.normals)
     marks = write_landmarks_csv(tmp_path / "marks.csv", small_scan.placed_landmarks)
+    list_deg = _placed_errors_deg(small_scan)[0]
     run = CliRunner().invoke(cli, ["model", "build", str(scan), "-l", str(marks),
                                    "-o", str(tmp_path / "placed.h5")])  # fmt: skip
     assert run.exit_code == 0, run.output
-    assert "warning: the pelvis landmarks list the pelvis frame +3.7 deg" in run.stderr
+    found = re.search(r"warning: the pelvis landmarks list the pelvis frame ([+-][\d.]+) deg",
+                      run.stderr)  # fmt: skip
+    assert found and float(found.group(1)) == pytest.approx(list_deg, abs=0.25)
     assert "pelvis landmarks: as placed" in run.stdout
     config = tmp_path / "sym.toml"
     config.write_text("[model]\nsymmetric_pelvis_landmarks = true\n")

@@ -123,3 +123,36 @@ def test_clean_frame_is_mostly_valid_and_in_range(body):
     v = d[d > 0]
     assert (d > 0).mean() > 0.9
     assert v.min() >= 500 and v.max() <= 4500
+
+
+def test_the_body_is_wound_outward_and_its_tissue_fields_act_outward(body):
+    """Every part encloses a positive volume (triangles counter-clockwise seen from outside),
+    so the vertex normals point out: a radial growth thickens the thigh, a muscle bulge
+    moves its side of the leg away from the bone, and the scan's normals point outward."""
+    from legmocap.simulate.body import _BONE
+
+    v, t = body.vertices_m, body.triangles
+    for k, name in enumerate(body.part_names):
+        tk = t[body.part[t[:, 0]] == k]
+        volume = np.einsum("ij,ij->i", v[tk[:, 0]], np.cross(v[tk[:, 1]], v[tk[:, 2]])).sum()
+        assert volume > 0, name
+    tb = body.T_body_bone[_BONE["thigh"]]
+    axis, origin = tb[:3, 1], tb[:3, 3]
+
+    def radius(x):
+        d = x - origin
+        return np.linalg.norm(d - np.outer(d @ axis, axis), axis=1)
+
+    for field, side in (("radial_thigh", None), ("thigh_ant", 1.0), ("thigh_post", -1.0)):
+        f = body.tissue[field]
+        moved = np.linalg.norm(f, axis=1) > 0.5 * np.linalg.norm(f, axis=1).max()
+        grow = radius(v[moved] + 0.003 * f[moved]) - radius(v[moved])
+        assert np.all(grow > 0.001), field  # 3 mm outward, more than 1 mm of it radial
+        if side is not None:  # the quadriceps in front of the bone, the hamstrings behind
+            assert np.all(side * ((v[moved] - origin) @ tb[:3, 0]) > 0), field
+    scan = simulate_scan(body, effects_preset("clean"), seed=1, spacing_m=0.008)
+    thigh = scan.truth.segment_ids == 1
+    p, n = scan.points_m[thigh], scan.normals[thigh]
+    d = p - origin
+    out = d - np.outer(d @ axis, axis)
+    assert np.mean(np.einsum("ij,ij->i", out, n) > 0) > 0.99

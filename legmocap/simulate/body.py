@@ -489,7 +489,9 @@ def build_body(size: BodySize | str = "medium") -> Body:
     body = Body(
         size=size,
         vertices_m=vertices,
-        triangles=np.concatenate(tris),
+        # the sweeps are wound clockwise seen from outside: reversed, every part's triangle
+        # and vertex normals point outward (the tissue fields and the scan's normals need it)
+        triangles=np.ascontiguousarray(np.concatenate(tris)[:, ::-1]),
         weights=np.concatenate(weights).astype(np.float64),
         part=part_arr,
         part_names=part_names,
