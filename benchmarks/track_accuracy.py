@@ -460,6 +460,19 @@ def _print_table(r: CaseResult, level: str, filtered: bool) -> bool:
     return ok
 
 
+def _tracked(case: SimulatedCase, cfg: TrackConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The case tracked with its model: q (T, 11) (NaN: not tracked) and the segments seen
+    (T, 4)."""
+    tracker = Tracker(case.model, cfg, case.intrinsics, floor_plane=case.floor_plane)
+    q = np.full((case.n_frames, 11), np.nan)
+    seen = np.zeros((case.n_frames, 4), bool)
+    for i, cloud in case.clouds:
+        fit = tracker.step(cloud)
+        if fit.tracked:
+            q[i], seen[i] = fit.q, fit.segment_observed
+    return q, seen
+
+
 def calibrated_knee_axis(case: SimulatedCase, config: TrackConfig | None = None):
     """The functional knee axis (``tracking.axis_calibration``) of a simulated trial: the
     trial tracked with its model, frames spread over its knee range re-fitted with the
@@ -469,15 +482,9 @@ def calibrated_knee_axis(case: SimulatedCase, config: TrackConfig | None = None)
     from legmocap.tracking.terms import frame_data
 
     cfg = config or TrackConfig()
-    tracker = Tracker(case.model, cfg, case.intrinsics, floor_plane=case.floor_plane)
-    q = np.full((case.n_frames, 11), np.nan)
-    seen = np.zeros((case.n_frames, 4), bool)
-    clouds = dict(case.clouds)
-    for i, cloud in case.clouds:
-        fit = tracker.step(cloud)
-        if fit.tracked:
-            q[i], seen[i] = fit.q, fit.segment_observed
+    q, seen = _tracked(case, cfg)
     picked = select_frames(q, seen)
+    clouds = dict(case.clouds)
     rng = np.random.default_rng(0)
     frames = [frame_data(clouds[int(i)], cfg, rng) for i in picked]
     return calibrate_knee_axis(case.model, frames, list(q[picked]), cfg, case.intrinsics)

@@ -63,45 +63,11 @@ def calibrate_knee_model(
     Raises FormatError for unreadable inputs or a result tracked from another session,
     TrackingError for an unknown trial or one that flexes the knee too little; no output
     is written then."""
-    from legmocap.formats.session import open_session
-    from legmocap.preprocess.processor import FrameProcessor
-
-    config = config or Config()
-    session_path, result_path, out_path = Path(session_path), Path(result_path), Path(out_path)
-    if not out_path.parent.is_dir():
-        raise FormatError(f"{out_path.parent}: output folder does not exist")
-    result = read_result(result_path)
-    config = _as_tracked(result.config, config)
-    tracked_from = result.provenance.get("session_sha256")
-    if tracked_from and tracked_from != file_sha256(session_path):
-        raise FormatError(f"{result_path} was not tracked from {session_path}")
-    usable = {  # tracked q (NaN elsewhere) and the segments seen (select_frames: all)
-        name: tr.tracked if tr.segment_observed is None else tr.segment_observed
-        for name, tr in result.trials.items()
-    }
-    if trial is None:
-        trial = max(usable, key=lambda n: _knee_span(result.trials[n].q, usable[n]), default=None)
-    if trial is None or trial not in result.trials:
-        raise TrackingError(
-            f"{result_path}: no trial {trial!r} (trials: {', '.join(result.trials)})"
-        )
+    loaded = calibration_frames(session_path, result_path, out_path, config, trial,
+                                lambda q, usable: select_frames(q, usable, n_frames),
+                                _knee_span)  # fmt: skip
+    result, trial, picked, frames, intrinsics, config = loaded
     tr = result.trials[trial]
-    picked = select_frames(tr.q, usable[trial], n_frames)
-    with open_session(session_path) as session:
-        if trial not in session.trials:
-            raise FormatError(f"{session_path}: no trial {trial!r}")
-        rec = session.trials[trial]
-        if rec.n_frames != tr.n_frames:
-            raise FormatError(f"{result_path} was not tracked from {session_path}")
-        background = session.background
-        bg_depth = background.read_depth() if background is not None else None
-        processor = FrameProcessor(session.intrinsics, bg_depth, config.preprocess)
-        rng = np.random.default_rng(0)
-        frames = []
-        for i in picked:
-            cloud = processor.process(rec.read_depth(int(i), int(i) + 1)[0], float(tr.times_s[i]))
-            frames.append(frame_data(cloud, config.track, rng))
-        intrinsics = session.intrinsics
     calibration = calibrate_knee_axis(result.model, frames, list(tr.q[picked]), config.track,
                                       intrinsics)  # fmt: skip
     log.info("trial %s: knee axis turned %.2f deg (%d frames)", trial, calibration.turned_deg,
@@ -120,6 +86,68 @@ def calibrate_knee_model(
     )
     path = write_model(out_path, model, model.provenance.get("config"))
     return KneeAxisOutcome(path, trial, calibration)
+
+
+def calibration_frames(
+    session_path: str | Path,
+    result_path: str | Path,
+    out_path: str | Path,
+    config: Config | None,
+    trial: str | None,
+    select,
+    span,
+) -> tuple:
+    """The frames a functional calibration fits: (result, trial, picked frame indices,
+    their FrameData, the session's intrinsics, the configuration they were processed
+    with). The trial is ``trial`` or the one whose
+    usable frames have the largest ``span(q, usable)``; ``select(q, usable)`` picks its
+    frames (usable: tracked, or the segments each frame saw), which are processed again
+    from the session's depth with the result's recorded frame processing and tracking
+    configuration (``config`` for the rest, and where the result has none).
+
+    Raises FormatError for unreadable inputs, a missing output folder or a result tracked
+    from another session, TrackingError for an unknown trial (and whatever ``select``
+    raises)."""
+    from legmocap.formats.session import open_session
+    from legmocap.preprocess.processor import FrameProcessor
+
+    config = config or Config()
+    session_path, result_path, out_path = Path(session_path), Path(result_path), Path(out_path)
+    if not out_path.parent.is_dir():
+        raise FormatError(f"{out_path.parent}: output folder does not exist")
+    result = read_result(result_path)
+    config = _as_tracked(result.config, config)
+    tracked_from = result.provenance.get("session_sha256")
+    if tracked_from and tracked_from != file_sha256(session_path):
+        raise FormatError(f"{result_path} was not tracked from {session_path}")
+    usable = {  # tracked q (NaN elsewhere) and the segments seen
+        name: tr.tracked if tr.segment_observed is None else tr.segment_observed
+        for name, tr in result.trials.items()
+    }
+    if trial is None:
+        trial = max(usable, key=lambda n: span(result.trials[n].q, usable[n]), default=None)
+    if trial is None or trial not in result.trials:
+        raise TrackingError(
+            f"{result_path}: no trial {trial!r} (trials: {', '.join(result.trials)})"
+        )
+    tr = result.trials[trial]
+    picked = select(tr.q, usable[trial])
+    with open_session(session_path) as session:
+        if trial not in session.trials:
+            raise FormatError(f"{session_path}: no trial {trial!r}")
+        rec = session.trials[trial]
+        if rec.n_frames != tr.n_frames:
+            raise FormatError(f"{result_path} was not tracked from {session_path}")
+        background = session.background
+        bg_depth = background.read_depth() if background is not None else None
+        processor = FrameProcessor(session.intrinsics, bg_depth, config.preprocess)
+        rng = np.random.default_rng(0)
+        frames = []
+        for i in picked:
+            cloud = processor.process(rec.read_depth(int(i), int(i) + 1)[0], float(tr.times_s[i]))
+            frames.append(frame_data(cloud, config.track, rng))
+        intrinsics = session.intrinsics
+    return result, trial, picked, frames, intrinsics, config
 
 
 def _as_tracked(recorded: dict, config: Config) -> Config:

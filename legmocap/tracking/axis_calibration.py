@@ -111,68 +111,128 @@ def calibrate_knee_axis(
     knee range of the frames is below MIN_KNEE_RANGE_DEG."""
     if len(frames) != len(qs) or len(frames) < 3:
         raise TrackingError("the calibration needs 3 or more frames, each with its q")
-    qs = [np.asarray(q, float)[:N_COORDINATES].copy() for q in qs]
-    knee = np.degrees([q[KNEE_COORDINATE] for q in qs])
+    knee = np.degrees([np.asarray(q, float)[KNEE_COORDINATE] for q in qs])
     _check_knee_range(knee, "the frames flex")
-    index = config_index(model, config)
     n0 = unit(np.asarray(model.knee_axis_thigh, float))
     basis = _tangent_basis(n0)
-    ab = np.zeros(2)  # the axis is unit(n0 + basis @ ab)
-    current = model
-    rms0 = rms = float("nan")
-    S = np.eye(2)
-    it = 0
-    for it in range(1, iterations + 1):  # noqa: B007 (reported)
-        S = np.zeros((2, 2))
-        b = np.zeros(2)
-        weight = 0.0
-        costs = []
-        solutions = []
-        tangents = _axis_tangents(n0, basis, ab)
-        for frame, q in zip(frames, qs, strict=True):
-            H, g, scale, cost = _frame_system(current, index, frame, q, config, intrinsics,
-                                              tangents)  # fmt: skip
-            n = N_COORDINATES
-            Hqq = H[:n, :n].copy()
-            Hqq[np.diag_indices(n)] *= 1.0 + 1e-3
-            Hqq[np.diag_indices(n)] += 1e-9 * scale
-            Hqa, Haa = H[:n, n:], H[n:, n:]
-            X = np.linalg.solve(Hqq, np.column_stack([Hqa, g[:n]]))
-            S += Haa - Hqa.T @ X[:, :2]
-            b += g[n:] - Hqa.T @ X[:, 2]
-            solutions.append(X)
-            weight += scale
-            costs.append(cost)
-        rms = float(np.nanmean(costs))
-        if it == 1:
-            rms0 = rms
-        k = prior_weight * weight * LEVER_M**2
-        step = -np.linalg.solve(S + k * np.eye(2), b + k * ab)
-        size = float(np.linalg.norm(step))
-        if size > MAX_STEP_RAD:
-            step *= MAX_STEP_RAD / size
-        for i, X in enumerate(solutions):
-            qs[i] = apply_increment(qs[i], -(X[:, 2] + X[:, :2] @ step))
-        ab = ab + step
-        current = _with_axis(model, unit(n0 + basis @ ab))
-        if size < CONVERGED_RAD:
-            break
-    axis = unit(n0 + basis @ ab)
-    with np.errstate(invalid="ignore"):
-        dof = max(sum(len(f.points) for f in frames) - len(frames) * N_COORDINATES - 2, 1)
-        sigma2 = (rms**2) * weight / dof if np.isfinite(rms) else np.nan
-        cov = np.linalg.pinv(S + prior_weight * weight * LEVER_M**2 * np.eye(2)) * sigma2
+
+    def columns(current, st, q, ab):
+        return _knee_columns(current, st, q, _axis_tangents(n0, basis, ab))
+
+    def model_at(ab):
+        return _with_axis(model, unit(n0 + basis @ ab))
+
+    prior = prior_weight * LEVER_M**2
+    ba = bundle_adjust(model, frames, qs, config, intrinsics, 2, columns, model_at, prior,
+                       MAX_STEP_RAD, CONVERGED_RAD, iterations)  # fmt: skip
+    axis = unit(n0 + basis @ ba.params)
+    cov = ba.covariance(frames, prior)
     return KneeAxisCalibration(
         axis_thigh=axis,
         placed_axis_thigh=n0,
         turned_deg=float(np.degrees(np.arccos(np.clip(axis @ n0, -1.0, 1.0)))),
         n_frames=len(frames),
         knee_range_deg=np.array([knee.min(), knee.max()]),
-        rmse_before_m=rms0,
-        rmse_after_m=rms,
+        rmse_before_m=ba.rms_before_m,
+        rmse_after_m=ba.rms_m,
         sd_deg=np.degrees(np.sqrt(np.clip(np.diag(cov), 0.0, None))),
-        iterations=it,
+        iterations=ba.iterations,
     )
+
+
+@dataclass(frozen=True)
+class BundleAdjustment:
+    """What :func:`bundle_adjust` ends with: params (p,) the model's parameters; qs the
+    frames' coordinates; rms_before_m / rms_m the frames' mean data RMS at the start and at
+    the end; S (p, p) the parameters' reduced normal matrix (the frames eliminated);
+    weight the frames' summed data weight; iterations run."""
+
+    params: np.ndarray
+    qs: list
+    rms_before_m: float
+    rms_m: float
+    S: np.ndarray
+    weight: float
+    iterations: int
+
+    def covariance(self, frames: list[FrameData], prior: float) -> np.ndarray:
+        """(p, p) the parameters' covariance: the reduced system's inverse (with the prior
+        ``prior`` x weight) scaled by the residual variance per degree of freedom."""
+        p = len(self.params)
+        with np.errstate(invalid="ignore"):
+            dof = max(sum(len(f.points) for f in frames) - len(frames) * N_COORDINATES - p, 1)
+            sigma2 = (self.rms_m**2) * self.weight / dof if np.isfinite(self.rms_m) else np.nan
+            return np.linalg.pinv(self.S + prior * self.weight * np.eye(p)) * sigma2
+
+
+def bundle_adjust(
+    model: ArticulatedModel,
+    frames: list[FrameData],
+    qs: list[np.ndarray],
+    config: TrackConfig,
+    intrinsics: CameraIntrinsics,
+    n_params: int,
+    columns,
+    model_at,
+    prior: float,
+    max_step: float,
+    converged: float,
+    iterations: int,
+) -> BundleAdjustment:
+    """Fit p = n_params model parameters and every frame's 11 coordinates jointly to the
+    frames' depth with the tracker's terms, by Gauss-Newton with each frame's coordinates
+    eliminated (Schur complement), starting at zero parameters and the frames' qs.
+
+    columns(current model, ChainState, q, params) -> (axes (p, 3), centres (p, 3), moved
+    (4, p) bool): the parameters' Jacobian columns as rotations about world axes through
+    world points (``terms.data_to_model``'s form), and the segments each one moves;
+    model_at(params) -> the model with those parameters; prior : the pull of the parameters
+    toward zero per unit of the frames' data weight; max_step : the largest parameter step
+    of one iteration; converged : the step that ends them."""
+    qs = [np.asarray(q, float)[:N_COORDINATES].copy() for q in qs]
+    index = config_index(model, config)
+    params = np.zeros(n_params)
+    current = model
+    rms0 = rms = float("nan")
+    S = np.eye(n_params)
+    weight = 0.0
+    it = 0
+    n = N_COORDINATES
+    for it in range(1, iterations + 1):  # noqa: B007 (reported)
+        S = np.zeros((n_params, n_params))
+        b = np.zeros(n_params)
+        weight = 0.0
+        costs = []
+        solutions = []
+        for frame, q in zip(frames, qs, strict=True):
+            st = chain_state(current, q)
+            extra = columns(current, st, q, params)
+            H, g, scale, cost = _frame_system(st, index, frame, q, config, intrinsics, extra)
+            Hqq = H[:n, :n].copy()
+            Hqq[np.diag_indices(n)] *= 1.0 + 1e-3
+            Hqq[np.diag_indices(n)] += 1e-9 * scale
+            Hqa, Haa = H[:n, n:], H[n:, n:]
+            X = np.linalg.solve(Hqq, np.column_stack([Hqa, g[:n]]))
+            S += Haa - Hqa.T @ X[:, :n_params]
+            b += g[n:] - Hqa.T @ X[:, n_params]
+            solutions.append(X)
+            weight += scale
+            costs.append(cost)
+        rms = float(np.nanmean(costs))
+        if it == 1:
+            rms0 = rms
+        k = prior * weight
+        step = -np.linalg.solve(S + k * np.eye(n_params), b + k * params)
+        size = float(np.linalg.norm(step))
+        if size > max_step:
+            step *= max_step / size
+        for i, X in enumerate(solutions):
+            qs[i] = apply_increment(qs[i], -(X[:, n_params] + X[:, :n_params] @ step))
+        params = params + step
+        current = model_at(params)
+        if size < converged:
+            break
+    return BundleAdjustment(params, qs, rms0, rms, S, weight, it)
 
 
 def _check_knee_range(knee_deg: np.ndarray, subject: str) -> None:
@@ -202,33 +262,45 @@ def _with_axis(model: ArticulatedModel, axis: np.ndarray) -> ArticulatedModel:
     return replace(model, knee_axis_thigh=axis)
 
 
+def _knee_columns(
+    model: ArticulatedModel, st, q: np.ndarray, tangents: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The knee axis's two Jacobian columns (:func:`bundle_adjust`'s ``columns``). Turning
+    the hinge axis n by t (normal to it) turns the shank and foot about the knee centre
+    with the angular velocity sin(theta) t + (1 - cos(theta)) n x t (the thigh frame;
+    theta the hinge angle)."""
+    Rt, tt = st.poses[1][:3, :3], st.poses[1][:3, 3]
+    nk = unit(np.asarray(model.knee_axis_thigh, float))
+    theta = -(q[KNEE_COORDINATE] - model.knee_ref_rad)
+    centre = Rt @ model.knee_in_thigh_m + tt
+    axes = np.stack([Rt @ (np.sin(theta) * t + (1.0 - np.cos(theta)) * np.cross(nk, t))
+                     for t in tangents])  # fmt: skip
+    moved = np.zeros((4, 2), bool)
+    moved[2:4] = True  # the shank and the foot
+    return axes, np.stack([centre, centre]), moved
+
+
 def _frame_system(
-    model: ArticulatedModel,
+    st,
     index,
     frame: FrameData,
     q: np.ndarray,
     config: TrackConfig,
     intrinsics: CameraIntrinsics,
-    tangents: np.ndarray,
+    extra: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """The normal equations (13, 13), (13,) of one frame in its 11 coordinates and the two
-    axis coordinates, the frame's data weight and its data RMS (m). Turning the hinge axis
-    n by t (normal to it) turns the shank and foot about the knee centre with the angular
-    velocity sin(theta) t + (1 - cos(theta)) n x t (the thigh frame; theta the hinge
-    angle): two more rotational columns of the chain's Jacobian."""
-    st = chain_state(model, q)
+    """The normal equations (11 + p, 11 + p), (11 + p,) of one frame (chain state st) in
+    its 11 coordinates and the p parameters whose columns ``extra`` gives (axes (p, 3),
+    centres (p, 3), moved (4, p)), the frame's data weight and its data RMS (m)."""
     n = N_COORDINATES
-    Rt, tt = st.poses[1][:3, :3], st.poses[1][:3, 3]
-    nk = unit(np.asarray(model.knee_axis_thigh, float))
-    theta = -(q[KNEE_COORDINATE] - model.knee_ref_rad)
-    centre = Rt @ model.knee_in_thigh_m + tt
-    extra = [Rt @ (np.sin(theta) * t + (1.0 - np.cos(theta)) * np.cross(nk, t)) for t in tangents]
-    axes = np.vstack([st.axes, extra])
-    centres = np.vstack([st.centres, [centre, centre]])
+    ex_axes, ex_centres, ex_moved = extra
+    p = len(ex_axes)
+    axes = np.vstack([st.axes, ex_axes])
+    centres = np.vstack([st.centres, ex_centres])
     n_seg = len(st.poses)
-    moves = np.zeros((n_seg, n + 2), bool)
+    moves = np.zeros((n_seg, n + p), bool)
     moves[:, :n] = MOVES[:n_seg, :n]
-    moves[2:4, n:] = True  # the shank and the foot
+    moves[:4, n:] = ex_moved
     jacobian = (axes, centres, moves)
     dt = data_to_model(st, index, np.ascontiguousarray(frame.points, float), config, jacobian)
     H, g = dt.H, dt.g
@@ -239,7 +311,7 @@ def _frame_system(
         H, g = H + k * Hm, g + k * gm
     A, r, w = prior_rows(q, None, config, scale)
     if len(r):
-        Ae = np.zeros((len(r), n + 2))
+        Ae = np.zeros((len(r), n + p))
         Ae[:, :n] = A
         H = H + Ae.T @ (Ae * w[:, None])
         g = g + Ae.T @ (w * r)
