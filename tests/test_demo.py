@@ -117,6 +117,17 @@ def test_landmark_offset_splits_the_error_exactly(demo_run):
     assert "mean offset" in proc.stdout
 
 
+def test_the_demo_measures_the_scans_thicker_thigh(demo_run):
+    """The simulated scan's thigh is 3 mm thicker mid-thigh than in the trial (the realistic
+    scan tissue mismatch): the tracker measures the thigh's surface offset near -3 mm and
+    the result file records it (provenance, per trial)."""
+    from legmocap.formats.result_file import read_result
+
+    out, _ = demo_run
+    offsets = read_result(out / "result.h5").provenance["trials"][TRIAL]["tissue_offsets_mm"]
+    assert set(offsets) == {"thigh"} and -4.5 < offsets["thigh"] < -1.5
+
+
 def test_demo_refuses_a_non_empty_folder(tmp_path):
     (tmp_path / "keep.txt").write_text("mine", encoding="utf-8")
     res = CliRunner().invoke(cli, ["demo", "-o", str(tmp_path)])

@@ -179,6 +179,7 @@ def test_result_content(files, reference) -> None:
     prov = result.provenance
     assert len(prov["session_sha256"]) == 64 and len(prov["model_sha256"]) == 64
     assert prov["legmocap_version"] and prov["trials"]["walk"]["tracking_wall_s"] >= 0
+    assert "tissue_offsets_mm" not in prov["trials"]["walk"]  # a stand-in: none measured
     assert result.config["track"]["solver"] == "lm"
     by_name = {s.name: s for s in summaries}
     assert set(by_name) == {"walk", "kick", "tiny"}
@@ -334,6 +335,9 @@ def test_cli_tracks_with_the_real_tracker(files, tmp_path) -> None:
     # the last fit tried, failed frames too: they say why a frame failed)
     assert tiny.segment_inliers.shape == tiny.segment_coverage.shape == (2, 4)
     assert tiny.segment_inliers[:, 1].min() > 0 and np.isfinite(tiny.segment_coverage[:, 1]).all()
+    # the real tracker's record of the soft-tissue offsets it measured ({}: none; the demo's
+    # test checks a measured one)
+    assert isinstance(result.provenance["trials"]["tiny"]["tissue_offsets_mm"], dict)
 
 
 def test_refilter_equals_tracking_with_that_cutoff(files, reference, tmp_path) -> None:

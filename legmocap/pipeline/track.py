@@ -567,6 +567,9 @@ def track_session(
             }
             _write_partial(partial, key, done)
             tnotes["tracking_wall_s"] = round(elapsed + run_s, 3)
+            offsets = getattr(tracker, "tissue_offsets_m", None)
+            if offsets is not None:  # the soft tissue against the scan's ({}: not measured)
+                tnotes["tissue_offsets_mm"] = {k: round(1e3 * v, 2) for k, v in offsets.items()}
             results[name] = _finish_trial(
                 name, times, rec.fps, arrays, model, config, floor, tnotes
             )
