@@ -12,6 +12,7 @@ the marked epicondyles. Nothing is written when the trial flexes the knee too li
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,16 +95,16 @@ def calibration_frames(
     out_path: str | Path,
     config: Config | None,
     trial: str | None,
-    select,
-    span,
+    select: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    span: Callable[[np.ndarray, np.ndarray], float],
 ) -> tuple:
     """The frames a functional calibration fits: (result, trial, picked frame indices,
     their FrameData, the session's intrinsics, the configuration they were processed
-    with). The trial is ``trial`` or the one whose
-    usable frames have the largest ``span(q, usable)``; ``select(q, usable)`` picks its
-    frames (usable: tracked, or the segments each frame saw), which are processed again
-    from the session's depth with the result's recorded frame processing and tracking
-    configuration (``config`` for the rest, and where the result has none).
+    with). The trial is ``trial`` or the one whose usable frames have the largest
+    ``span(q, usable)``; ``select(q, usable)`` picks its frames (usable: tracked, or the
+    segments each frame saw), which are processed again from the session's depth with the
+    result's recorded frame processing and tracking configuration (``config`` for the
+    rest, and where the result has none).
 
     Raises FormatError for unreadable inputs, a missing output folder or a result tracked
     from another session, TrackingError for an unknown trial (and whatever ``select``
