@@ -310,6 +310,13 @@ class TrackConfig:
     pelvis_anchor_weight: float = _opt(
         0.2, "pull of the pelvis yaw (about its superior axis) toward the trial's first pose", ge=0
     )
+    pelvis_tilt_range_deg: float = _opt(
+        0.0,
+        "soft bound (joint_limit_weight) on the pelvis tilt (about its lateral axis) from the "
+        "trial's first pose, e.g. 15 for standing trials: a lateral view barely observes the "
+        "tilt (0: off)",
+        ge=0,
+    )
     pelvis_hold_inliers: int = _opt(
         12,
         "while the last good frame's pelvis had fewer data inliers than this (of the "

@@ -242,6 +242,36 @@ def test_a_held_pelvis_tilt_is_pulled_to_its_reference_about_the_tilt_axis_only(
     assert len(prior_rows(q, None, off, 1.0, tilt_ref_rotvec=ref)[1]) == len(r0)
 
 
+def test_the_pelvis_tilt_is_bounded_about_the_first_pose_like_a_joint_limit():
+    """pelvis_tilt_range_deg (opt-in): a pelvis tilted (about its own Z) farther than the
+    range from the trial's first pose (q_anchor) gets a joint-limit row on the excess;
+    within the range, or with the bound off, none."""
+    from legmocap.geometry.rotations import matrix_to_rotvec, rot_y, rot_z
+    from legmocap.tracking.terms import LEVER_M, prior_rows
+
+    cfg = TrackConfig(pelvis_anchor_weight=0.0, pelvis_tilt_range_deg=15.0)
+    off = TrackConfig(pelvis_anchor_weight=0.0)
+    assert off.pelvis_tilt_range_deg == 0.0  # off by default
+    anchor = np.zeros(11)
+    anchor[3:6] = matrix_to_rotvec(rot_y(np.radians(30.0)))
+
+    def tilted(deg):
+        q = anchor.copy()
+        q[3:6] = matrix_to_rotvec(rot_y(np.radians(30.0)) @ rot_z(np.radians(deg)))
+        return q
+
+    base = len(prior_rows(tilted(20.0), None, off, 2.0, q_anchor=anchor)[1])
+    A, r, w = prior_rows(tilted(20.0), None, cfg, 2.0, q_anchor=anchor)
+    assert len(r) == base + 1
+    assert r[0] == pytest.approx(LEVER_M * np.radians(20.0 - cfg.pelvis_tilt_range_deg))
+    assert w[0] == pytest.approx(2.0 * cfg.joint_limit_weight)
+    assert np.flatnonzero(A[0]).tolist() == [3, 4, 5]
+    r_back = prior_rows(tilted(-18.0), None, cfg, 2.0, q_anchor=anchor)[1]
+    assert r_back[0] == pytest.approx(-LEVER_M * np.radians(18.0 - cfg.pelvis_tilt_range_deg))
+    assert len(prior_rows(tilted(10.0), None, cfg, 2.0, q_anchor=anchor)[1]) == base
+    assert len(prior_rows(tilted(20.0), None, cfg, 2.0)[1]) == base  # no first pose yet
+
+
 def test_the_held_tilt_reference_is_the_median_of_the_seen_low_flexion_frames(leg):
     """Frames whose pelvis was seen with the hip at most pelvis_hold_max_hip_flexion_deg set
     the reference (their median pelvis rotation); held or deeply flexed frames do not."""

@@ -277,7 +277,8 @@ def prior_rows(
     (toward q_anchor; fading out as the left thigh's data inliers ``left_inliers`` reach
     ``left_thigh_observes_inliers``), the held pelvis's tilt (about its Z axis) toward the
     pelvis rotation ``tilt_ref_rotvec`` (3,) (``pelvis_hold_tilt_weight``; given only while
-    the pelvis is held), soft joint limits and, for a 14-coordinate q whose left thigh has
+    the pelvis is held), the pelvis tilt's soft bound about q_anchor's
+    (``pelvis_tilt_range_deg``), soft joint limits and, for a 14-coordinate q whose left thigh has
     no data, the left hip's pull toward the scan pose; weights relative to ``scale``."""
     n = len(q)
     left_hidden = n > 11 and left_inliers < config.min_segment_inliers
@@ -298,6 +299,20 @@ def prior_rows(
         rows_A.append(A)
         rows_r.append(np.array([LEVER_M * e_local[1]]))
         rows_w.append(np.array([anchor_w * scale]))
+    if q_anchor is not None and config.pelvis_tilt_range_deg > 0 and config.joint_limit_weight > 0:
+        # the lateral pelvis surface is nearly a surface of revolution about the pelvis's
+        # lateral axis, the sensor's line of sight: the tilt is barely observed, and a
+        # misplaced hip centre or knee hinge can turn it 20-30 deg (realistic rotation,
+        # small body, seed 3); past this range of the first pose it is held like a joint limit
+        tilt = float((Rp_t @ increment_between(q_anchor, q)[3:6])[2])
+        limit = np.radians(config.pelvis_tilt_range_deg)
+        over = tilt - float(np.clip(tilt, -limit, limit))
+        if over != 0.0:
+            A = np.zeros((1, n))
+            A[0, 3:6] = LEVER_M * Rp_t[2]
+            rows_A.append(A)
+            rows_r.append(np.array([LEVER_M * over]))
+            rows_w.append(np.array([config.joint_limit_weight * scale]))
     if tilt_ref_rotvec is not None and config.pelvis_hold_tilt_weight > 0:
         # an unseen pelvis returns to the tilt it had when seen: held at its prediction, a
         # tilt that drifted while the hip was flexed deep (no hold) would stay
