@@ -189,6 +189,12 @@ def test_fit_checks_reject_a_pelvis_jump_and_a_loose_or_empty_leg_segment(leg):
     assert not tracker._ok(loose(0.0053, 0.80), strict=True)  # the leg on the standing leg
     assert not tracker._ok(loose(0.0030, 0.59), strict=True)
     assert tracker._ok(loose(0.0053, 0.59))  # while tracking, the absolute limits only
+    # a thigh with a tenth of its recent data inliers fails (the leg model lost after a
+    # dropped frame: 12 of the usual 300-500); a thigh partly hidden does not
+    assert not tracker._ok(fit(q, inliers=(20, 39, 300, 60)))
+    assert tracker._ok(fit(q, inliers=(20, 41, 300, 60)))
+    tracker._recent = [recent] * 4  # fewer than QUALITY_MIN recent frames: no such check
+    assert tracker._ok(fit(q, inliers=(20, 12, 300, 60)))
 
 
 def test_temporal_prior_is_robust_except_for_the_pelvis_orientation():

@@ -90,6 +90,10 @@ QUALITY_MIN = 5
 RMSE_FACTOR = 1.5
 RMSE_SLACK_M = 0.0005
 COVERAGE_DROP = 0.25
+#: a thigh with fewer data inliers than this share of its median over the recent tracked
+#: frames fails the frame (realistic kick, medium body, seed 3: after a dropped frame a fit
+#: with 12 thigh inliers, against 300-500, had the thigh 77 deg off and was kept)
+THIGH_INLIER_DROP = 0.1
 #: every fit (not only recovered ones): each leg segment's RMS at most SEGMENT_RMSE_FACTOR x
 #: its median over the recent tracked frames plus SEGMENT_RMSE_SLACK_M (realistic gait at
 #: 15 Hz: a swing frame with the shank at 6.9 mm against 2.3-2.9 was kept 50 mm wrong)
@@ -373,6 +377,10 @@ class Tracker:
         few[-1] &= foot_seen
         if np.any(few):
             return False
+        if len(self._recent) >= QUALITY_MIN:
+            usual = float(np.median([f.segment_inliers[1] for f in self._recent]))
+            if n[0] < THIGH_INLIER_DROP * usual:
+                return False
         if self._limb_unread(s):
             return False
         rms = np.asarray(s.segment_rmse_m, float)[1:]
