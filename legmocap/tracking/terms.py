@@ -301,9 +301,9 @@ def prior_rows(
         rows_w.append(np.array([anchor_w * scale]))
     if q_anchor is not None and config.pelvis_tilt_range_deg > 0 and config.joint_limit_weight > 0:
         # the lateral pelvis surface is nearly a surface of revolution about the pelvis's
-        # lateral axis, the sensor's line of sight: the tilt is barely observed, and a
-        # misplaced hip centre or knee hinge can turn it 20-30 deg (realistic rotation,
-        # small body, seed 3); past this range of the first pose it is held like a joint limit
+        # lateral axis, the sensor's line of sight: the tilt is barely observed (realistic
+        # rotation, small body, seed 3: with the landmark error and the arm over the hip it
+        # drifted 27 deg); past this range of the first pose it is held like a joint limit
         tilt = float((Rp_t @ increment_between(q_anchor, q)[3:6])[2])
         limit = np.radians(config.pelvis_tilt_range_deg)
         over = tilt - float(np.clip(tilt, -limit, limit))

@@ -352,9 +352,10 @@ class Tracker:
         no segment with data fits loosely.
 
         A leg segment with (almost) no data is not tracked (e.g. the leg model on the other
-        leg). A foot the depth image did not see (:meth:`_foot_seen`: blurred by a fast
-        swing, so that its pixels have no reading, or behind nearer foreground) is neither
-        counted nor judged: the frame's hip and knee are measured, the ankle is not
+        leg), nor is a thigh with less than THIGH_INLIER_DROP of its recent inliers. A foot
+        the depth image did not see (:meth:`_foot_seen`: blurred by a fast swing, so that
+        its pixels have no reading, or behind nearer foreground) is neither counted nor
+        judged: the frame's hip and knee are measured, the ankle is not
         (``FrameFit.segment_observed``; the chain and the temporal prior carry the foot).
         A thigh or shank without data fails the frame (held by the prior alone, they
         drifted into the unread pixels and stayed there: kick with motion smear at 30 Hz,
