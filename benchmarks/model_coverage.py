@@ -5,9 +5,10 @@ cloud's points within ``--radius-mm`` of each true segment's surface (the simula
 points of that segment, posed by the segment's true landmarks: the simulator's segment
 ids, pelvis = trunk below the navel), and how many of those lie within the same radius of
 the model's segment (its points at the scan pose, posed the same way). The gap is surface
-the tracker cannot use: the default build's oblique hip plane leaves most of the lateral
-hip, which a sensor at the subject's side sees, to no segment (docs/tracking.md,
-"Measurements (session 16)"). The model is built with each ``--model-set`` variant given.
+the tracker cannot use: the thesis's oblique hip plane alone
+(``hip_lateral_plane=false``) leaves most of the lateral hip, which a sensor at the
+subject's side sees, to no segment (docs/tracking.md, "Measurements (session 16)"). The
+model is built with each ``--model-set`` variant given.
 
 Usage::
 

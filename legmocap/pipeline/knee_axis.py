@@ -12,7 +12,6 @@ the marked epicondyles. Nothing is written when the trial flexes the knee too li
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,9 +63,7 @@ def calibrate_knee_model(
     Raises FormatError for unreadable inputs or a result tracked from another session,
     TrackingError for an unknown trial or one that flexes the knee too little; no output
     is written then."""
-    loaded = calibration_frames(session_path, result_path, out_path, config, trial,
-                                lambda q, usable: select_frames(q, usable, n_frames),
-                                _knee_span)  # fmt: skip
+    loaded = calibration_frames(session_path, result_path, out_path, config, trial, n_frames)
     result, trial, picked, frames, intrinsics, config = loaded
     tr = result.trials[trial]
     calibration = calibrate_knee_axis(result.model, frames, list(tr.q[picked]), config.track,
@@ -95,20 +92,19 @@ def calibration_frames(
     out_path: str | Path,
     config: Config | None,
     trial: str | None,
-    select: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    span: Callable[[np.ndarray, np.ndarray], float],
+    n_frames: int,
 ) -> tuple:
-    """The frames a functional calibration fits: (result, trial, picked frame indices,
-    their FrameData, the session's intrinsics, the configuration they were processed
-    with). The trial is ``trial`` or the one whose usable frames have the largest
-    ``span(q, usable)``; ``select(q, usable)`` picks its frames (usable: tracked, or the
-    segments each frame saw), which are processed again from the session's depth with the
-    result's recorded frame processing and tracking configuration (``config`` for the
-    rest, and where the result has none).
+    """The frames the knee calibration fits: (result, trial, picked frame indices, their
+    FrameData, the session's intrinsics, the configuration they were processed with). The
+    trial is ``trial`` or the one whose usable frames span the widest knee range;
+    :func:`select_frames` picks n_frames of its frames (usable: tracked, or the segments
+    each frame saw), which are processed again from the session's depth with the result's
+    recorded frame processing and tracking configuration (``config`` for the rest, and
+    where the result has none).
 
     Raises FormatError for unreadable inputs, a missing output folder or a result tracked
-    from another session, TrackingError for an unknown trial (and whatever ``select``
-    raises)."""
+    from another session, TrackingError for an unknown trial or one that flexes the knee
+    too little."""
     from legmocap.formats.session import open_session
     from legmocap.preprocess.processor import FrameProcessor
 
@@ -126,13 +122,13 @@ def calibration_frames(
         for name, tr in result.trials.items()
     }
     if trial is None:
-        trial = max(usable, key=lambda n: span(result.trials[n].q, usable[n]), default=None)
+        trial = max(usable, key=lambda n: _knee_span(result.trials[n].q, usable[n]), default=None)
     if trial is None or trial not in result.trials:
         raise TrackingError(
             f"{result_path}: no trial {trial!r} (trials: {', '.join(result.trials)})"
         )
     tr = result.trials[trial]
-    picked = select(tr.q, usable[trial])
+    picked = select_frames(tr.q, usable[trial], n_frames)
     with open_session(session_path) as session:
         if trial not in session.trials:
             raise FormatError(f"{session_path}: no trial {trial!r}")

@@ -5,8 +5,8 @@ the same state (relaxed standing for the scan, muscles working in the trial; a f
 millimetres of girth). An articulated fit cannot take up a uniform growth of a segment:
 seen from the side, the segment's fit moves it toward or away from the sensor instead, and
 the joint centre it carries moves with it. Its neighbours then turn to follow: a thigh 3 mm
-thinner in the model than in the trial lists a pelvis held by its lateral hip by about
-2 deg (docs/tracking.md, "Measurements (session 16)").
+off in the model lists a pelvis held by its lateral hip by about 2 deg (docs/tracking.md,
+"Measurements (session 16)").
 
 A growth and a shift differ across the visible arc of a limb: a shift ``s`` toward the
 sensor moves a surface point along its normal by ``s cos(phi)`` (phi: the angle between the
@@ -14,9 +14,10 @@ normal and the view ray), a growth ``g`` by ``g`` everywhere, the silhouette's e
 at a fitted pose, the segment's point-to-plane residuals ``r = n . (x - p)`` (data x, model
 point p, outward normal n) are fitted by least squares with a small rigid motion of the
 segment (6 unknowns, ``n . t + (p x n) . w``) plus the growth (``g``): the growth is what no
-rigid motion explains. Measured on the simulated abduction (medium body, thigh, first 12
-frames): 0.1 +- 0.15 mm clean, +1.8 to +2.1 mm (the data outside the model: it grows) with
-the scan's tissue changed by 3 mm, +3.1 to +3.4 mm realistic.
+rigid motion explains. Measured on the simulated flex90 (thigh, first good frame, medium
+and small body, seeds 0 and 1; docs/tracking.md, session 17): -3.1 to -3.4 mm (the model
+outside the data: it shrinks) with only the scan's thigh 3 mm thicker, -2.8 to -3.3 mm
+realistic; 0.1 +- 0.15 mm clean (abduction, session 16).
 """
 
 from __future__ import annotations
