@@ -238,6 +238,18 @@ class TrackConfig:
         "huber", "robust kernel of the residuals", choices=("none", "huber", "cauchy", "tukey")
     )
     robust_scale_m: float = _opt(0.01, "scale of the robust kernel", gt=0)
+    pelvis_robust_kernel: str = _opt(
+        "tukey",
+        "robust kernel of the pelvis's data residuals (same: robust_kernel): redescending, so "
+        "that points of the hanging arm beside the pelvis do not pull it",
+        choices=("same", "none", "huber", "cauchy", "tukey"),
+    )
+    pelvis_robust_scale_m: float = _opt(
+        0.005,
+        "scale of the pelvis's robust kernel (Tukey: residuals past 3 x this weigh 0; 0: "
+        "robust_scale_m)",
+        ge=0,
+    )
     point_to_plane_weight: float = _opt(1.0, "share of point-to-plane in the residual", ge=0, le=1)
     weight_by_point_count: bool = _opt(True, "weigh each segment by 1/its point count (thesis)")
     left_thigh: bool = _opt(

@@ -20,8 +20,9 @@ from legmocap.tracking.kernels import (
 )
 
 
-def _reference(st, points, seg, idx, dist, xm, nw, pw, max_tan, left_w, kernel, scale, alpha):
-    """The term in numpy, row by row (what data_to_model computed before it was compiled)."""
+def _reference(st, points, seg, idx, dist, xm, nw, pw, max_tan, left_w, kernels, scales, alpha):
+    """The term in numpy, row by row (what data_to_model computed before it was compiled);
+    kernels (names) and scales per segment."""
     e = xm - points
     ok = seg >= 0
     if max_tan > 0:
@@ -34,8 +35,11 @@ def _reference(st, points, seg, idx, dist, xm, nw, pw, max_tan, left_w, kernel, 
     counts = np.bincount(s, minlength=len(st.poses)).astype(float)
     seg_w = len(s) / max(np.count_nonzero(counts), 1) / np.maximum(counts, 20.0)
     seg_w[4:] *= left_w
-    base = seg_w[s] * terms.robust_weights(np.linalg.norm(e, axis=1), kernel, scale)
-    base *= pw[idx[ok]]
+    r = np.linalg.norm(e, axis=1)
+    robust = np.zeros(len(s))
+    for k, (name, scale) in enumerate(zip(kernels, scales, strict=True)):
+        robust[s == k] = terms.robust_weights(r[s == k], name, scale)
+    base = seg_w[s] * robust * pw[idx[ok]]
     J = point_jacobian(st, x, s)  # (m, 3, n)
     rows = [(np.einsum("mi,mij->mj", n_, J), np.einsum("mi,mi->m", n_, e), alpha * base)]
     rows += [(J[:, a], e[:, a], (1 - alpha) * base) for a in range(3)]
@@ -65,11 +69,14 @@ def test_compiled_data_term_matches_numpy(kernel: str, alpha: float, left_thigh:
     idx = rng.integers(0, 50, m)
     pw = rng.random(50)
     dist = np.linalg.norm(xm - points, axis=1)
-    args = (0.012, 0.5, kernel, 0.01, alpha)
-    want = _reference(st, points, seg, idx, dist, xm, nw, pw, *args)
+    # the pelvis has a kernel and scale of its own (``pelvis_robust_kernel``)
+    kernels = [ROBUST_KERNELS[(ROBUST_KERNELS.index(kernel) + 1) % 4]] + [kernel] * (n_seg - 1)
+    scales = np.r_[0.005, np.full(n_seg - 1, 0.01)]
+    want = _reference(st, points, seg, idx, dist, xm, nw, pw, 0.012, 0.5, kernels, scales, alpha)
     H, g, wsum, seg_out, dist_out = data_rows(
-        points, seg, idx, dist, xm, nw, pw, 0.012, True, 0.5, ROBUST_KERNELS.index(kernel),
-        0.01, alpha, st.axes, st.centres, MOVES, n_seg,
+        points, seg, idx, dist, xm, nw, pw, 0.012, True, 0.5,
+        np.array([ROBUST_KERNELS.index(k) for k in kernels]), scales, alpha, st.axes, st.centres,
+        MOVES, n_seg,
     )  # fmt: skip
     assert (seg_out < 0).sum() > (seg < 0).sum()  # some matches were dropped as edges
     np.testing.assert_array_equal(seg_out, want[3])

@@ -21,6 +21,9 @@ from legmocap.geometry.rotations import rotvec_to_matrix
 from legmocap.models.articulated import forward_kinematics, left_thigh_pose
 from legmocap.tracking import Tracker
 from legmocap.tracking.chain import chain_state
+from legmocap.tracking.closest import config_index
+from legmocap.tracking.lm import solve_lm
+from legmocap.tracking.terms import frame_data
 
 
 @pytest.fixture(scope="module")
@@ -78,3 +81,30 @@ def test_the_left_thigh_observes_the_pelvis_yaw(leg2):
     rms_with, rms_without = np.sqrt(np.mean(with_left**2)), np.sqrt(np.mean(without**2))
     assert rms_with < 2.0 and rms_with < 0.6 * rms_without, (rms_with, rms_without)
     assert without.max() > 4.0, without.round(2)
+
+
+def test_a_left_thigh_without_data_has_no_say_in_the_leg_fit(leg2):
+    """A hidden left thigh (no data of its own: the cloud has none) posed off its rest, so
+    that its model reaches past the silhouette and a few stray points match it, leaves the
+    leg's fit as the leg alone gives it: it is out of the fit until its matches make
+    ``min_segment_inliers`` (realistic gait, small body, seed 0: its stray matches and
+    silhouette rows turned the pelvis tilt 17 deg wrong). The synthetic pelvis, an
+    ellipsoid seen from the side, barely observes its tilt, so one stray match turned it
+    11 deg in one iteration before."""
+    model, dense = leg2
+    q = pose(model, hip_deg=(10, 0, 0), knee_deg=20)
+    hidden = dataclasses.replace(model, left_thigh=None)
+    cloud = render_cloud(hidden, dense, q, noise_m=0.001, rng=np.random.default_rng(1))
+    cfg = TrackConfig()
+    frame = frame_data(cloud, cfg, np.random.default_rng(0))
+    alone = solve_lm(model, config_index(model, cfg), frame, q, cfg, INTRINSICS)
+    with_left = config_index(model, cfg, left_thigh=True)
+    for left_deg in (-40.0, 0.0, 40.0):
+        q14 = np.r_[q, np.radians([left_deg, 0.0, 0.0])]
+        res = solve_lm(model, with_left, frame, q14, cfg, INTRINSICS)
+        assert res.stats.left_inliers < cfg.min_segment_inliers
+        E = rotvec_to_matrix(res.q[3:6]) @ rotvec_to_matrix(alone.q[3:6]).T
+        turn_deg = np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1.0, 1.0)))
+        assert turn_deg < 0.15, (left_deg, turn_deg)
+        assert np.linalg.norm(res.q[:3] - alone.q[:3]) < 5e-4
+        assert np.degrees(np.abs(res.q[6:11] - alone.q[6:11])).max() < 0.15

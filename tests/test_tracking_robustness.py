@@ -408,3 +408,44 @@ def test_a_blurred_shank_gets_its_knee_from_its_silhouette(leg, silhouette):
     else:
         assert min(blurred) > 15.0, knee_err
     assert knee_err[8] < TOL_DEG, knee_err  # seen and fitted again
+
+
+def test_points_beside_the_pelvis_do_not_pull_it(leg):
+    """Data 2.5 cm off the pelvis's anterior edge (a hanging arm beside it; realistic flex90,
+    small body, seed 3: 140-180 arm points matched to the pelvis 2.3 cm from its surface
+    tilted it 15 deg) leave the pelvis where the rest of its data put it under its own
+    Tukey kernel (``pelvis_robust_kernel``); under the leg's Huber kernel they pull it."""
+    from legmocap.geometry.rotations import rotvec_to_matrix, transform_points, unit
+    from legmocap.tracking.closest import config_index
+    from legmocap.tracking.lm import solve_lm
+    from legmocap.tracking.terms import frame_data
+
+    model, dense = leg
+    q = pose(model, (30, 0, 0), 40, 0)
+    cloud = render_cloud(model, dense, q, noise_m=0.001, rng=np.random.default_rng(1))
+    T = forward_kinematics(model, q)[0]
+    p, n = dense["pelvis"]
+    pw, nw = transform_points(T, p), n @ T[:3, :3].T
+    # the pelvis's grazing anterior edge (camera x: the subject's anterior), pushed out
+    edge = (np.abs(np.einsum("ij,ij->i", nw, unit(pw))) < 0.3) & (nw[:, 0] > 0.7)
+    arm = (pw[edge] + 0.025 * nw[edge])[::25]
+    u, v = INTRINSICS.project(arm)
+    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+    depth, fg = cloud.depth_m.copy(), cloud.foreground.copy()
+    new = ~fg[vi, ui]
+    depth[vi[new], ui[new]], fg[vi[new], ui[new]] = arm[new, 2], True
+    with_arm = ProcessedCloud(np.vstack([cloud.points_m, arm[new]]), None, depth, fg, 0.0)
+    assert new.sum() > 200
+
+    def pelvis_error_deg(c, cfg):
+        res = solve_lm(model, config_index(model, cfg), frame_data(c, cfg, np.random.default_rng(0)),
+                       q, cfg, INTRINSICS)  # fmt: skip
+        E = rotvec_to_matrix(res.q[3:6]) @ rotvec_to_matrix(q[3:6]).T
+        return np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1.0, 1.0)))
+
+    cfg = TrackConfig()
+    assert cfg.pelvis_robust_kernel == "tukey"
+    alone = pelvis_error_deg(cloud, cfg)
+    assert abs(pelvis_error_deg(with_arm, cfg) - alone) < 0.1
+    huber = TrackConfig(pelvis_robust_kernel="same", pelvis_robust_scale_m=0.0)
+    assert pelvis_error_deg(with_arm, huber) > alone + 1.5

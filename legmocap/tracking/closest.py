@@ -153,6 +153,12 @@ class ModelIndex:
         return np.ones(sum(len(s.points) for s in self.segments))
 
     @cached_property
+    def without_left_thigh(self) -> ModelIndex:
+        """This index with the left thigh (a fifth segment) out of the fit
+        (:func:`without_segments`), or itself when it has none."""
+        return without_segments(self, (4,)) if len(self.segments) > 4 else self
+
+    @cached_property
     def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The model-to-data samples of all segments in order (segment frames): points
         (M, 3), normals (M, 3), segment (M,) and weight (M,) (the hip taper, else 1)."""

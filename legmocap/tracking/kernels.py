@@ -346,7 +346,7 @@ def _robust_weight(r, kernel, scale):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True)
-def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, kernel, scale,
+def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, kernels, scales,
               alpha, axes, centres, moves, n_seg):  # pragma: no cover  # fmt: skip
     """The data-to-model term's normal equations from the closest points (``terms.
     data_to_model``; ``tests/test_tracking_kernels.py`` checks it against numpy).
@@ -356,7 +356,7 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
     matched to each model point. Matches farther than ``max_tan`` along the surface drop
     (0: none do); each segment weighs (matched / active segments) / max(its count, 20) when
     ``by_count``, segments from 4 on also ``left_w``; robust IRLS weight of the match
-    distance; rows ``alpha`` x point-to-plane and (1 - alpha) x point-to-point. Returns
+    distance, kernels (n_seg,) (indices in ROBUST_KERNELS) and scales (n_seg,) per segment; rows ``alpha`` x point-to-plane and (1 - alpha) x point-to-point. Returns
     (H upper triangle (n, n), g (n,), the weight sum, seg, dist) with dropped matches -1/inf.
     """
     m = points.shape[0]
@@ -409,7 +409,9 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
         if s < 0:
             continue
         ex, ey, ez = e[p, 0], e[p, 1], e[p, 2]
-        base = seg_w[s] * _robust_weight(np.sqrt(ex * ex + ey * ey + ez * ez), kernel, scale)
+        base = seg_w[s] * _robust_weight(
+            np.sqrt(ex * ex + ey * ey + ez * ez), kernels[s], scales[s]
+        )
         base *= pw[idx[p]]
         wsum += base
         x0, x1, x2 = xm[p, 0], xm[p, 1], xm[p, 2]

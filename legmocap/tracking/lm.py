@@ -171,6 +171,7 @@ def solve_lm(
     stats = None
     it = 0
     prev, reversals = None, 0
+    left_out = n == 14  # until its first matches are counted
     # coarse to fine: the first iterations on every k-th data point (the points are in image
     # order, so a stride is an even subsample), the last ones on all of them
     stride = len(frame.points) // config.coarse_data_points if config.coarse_data_points else 1
@@ -180,11 +181,16 @@ def solve_lm(
             coarse = False
         points = frame.points[::stride] if coarse else frame.points
         state = chain_state(model, q)
-        dt = data_to_model(state, index, points, config)
+        fit_index = index.without_left_thigh if left_out else index
+        dt = data_to_model(state, fit_index, points, config)
         stats = fit_stats(dt.distances, dt.segment, len(points), config.inlier_distance_m)
+        # a left thigh without data of its own has no say in the fit (its stray matches and
+        # its silhouette turned the pelvis: realistic gait, small body, 17 deg of tilt); it
+        # re-enters once its (still counted) matches make min_segment_inliers
+        left_out = n == 14 and stats.left_inliers < config.min_segment_inliers
         scale = max(dt.weight_sum, 1.0)
         H, g = dt.H.copy(), dt.g.copy()
-        Hm, gm, n_checked, rms, cover = model_to_data(state, index, frame, intrinsics, config)
+        Hm, gm, n_checked, rms, cover = model_to_data(state, fit_index, frame, intrinsics, config)
         if use_model_to_data and config.free_space_weight > 0:
             k = config.free_space_weight * scale / max(n_checked, 1)
             H += k * Hm

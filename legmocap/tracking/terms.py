@@ -201,11 +201,23 @@ def data_to_model(
         np.ascontiguousarray(points, dtype=float), seg.astype(np.int64), idx.astype(np.int64),
         np.asarray(dist, float), np.ascontiguousarray(xm), np.ascontiguousarray(nw),
         index.weights, float(config.max_tangential_m), bool(config.weight_by_point_count),
-        float(config.left_thigh_weight), ROBUST_KERNELS.index(config.robust_kernel),
-        float(config.robust_scale_m), float(config.point_to_plane_weight), axes, centres, moves,
-        len(state.poses),
+        float(config.left_thigh_weight), *segment_kernels(config, len(state.poses)),
+        float(config.point_to_plane_weight), axes, centres, moves, len(state.poses),
     )  # fmt: skip
     return DataTerm(normal_equations(H), g, float(wsum), dist, seg)
+
+
+def segment_kernels(config: TrackConfig, n_segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """The data term's robust kernel (indices in ROBUST_KERNELS) and scale (m) per segment,
+    each (n_segments,): ``robust_kernel`` / ``robust_scale_m``, the pelvis's own
+    ``pelvis_robust_kernel`` / ``pelvis_robust_scale_m`` when set."""
+    kernels = np.full(n_segments, ROBUST_KERNELS.index(config.robust_kernel), np.int64)
+    scales = np.full(n_segments, float(config.robust_scale_m))
+    if config.pelvis_robust_kernel != "same":
+        kernels[0] = ROBUST_KERNELS.index(config.pelvis_robust_kernel)
+    if config.pelvis_robust_scale_m > 0:
+        scales[0] = float(config.pelvis_robust_scale_m)
+    return kernels, scales
 
 
 def model_to_data(
