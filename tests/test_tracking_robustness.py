@@ -438,8 +438,8 @@ def test_points_beside_the_pelvis_do_not_pull_it(leg):
     assert new.sum() > 200
 
     def pelvis_error_deg(c, cfg):
-        res = solve_lm(model, config_index(model, cfg), frame_data(c, cfg, np.random.default_rng(0)),
-                       q, cfg, INTRINSICS)  # fmt: skip
+        frame = frame_data(c, cfg, np.random.default_rng(0))
+        res = solve_lm(model, config_index(model, cfg), frame, q, cfg, INTRINSICS)
         E = rotvec_to_matrix(res.q[3:6]) @ rotvec_to_matrix(q[3:6]).T
         return np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1.0, 1.0)))
 

@@ -6,12 +6,16 @@ is turned about that axis to ``init_hypotheses`` evenly spaced angles; each hypo
 placed so that its camera-facing points share the cloud's centroid, then refined by rigid
 ICP (pelvis 6 DOF, joints at the scan pose), and the best few by fit are refined by the
 full articulated solver. The best by fit score wins. An optional initial q (a pose file)
-is tried first and kept when it fits. The placements are scored by a compiled loop
+is tried first and kept when it fits and the search does not fit better. The search's
+fits use the leg's robust kernel on the pelvis too (its own, redescending one reaches
+1.5 cm), the last fit the configured one. The placements are scored by a compiled loop
 (:func:`placement_score`, checked in ``tests/test_tracking_initialise.py`` against its numpy
 statement :func:`placement_score_reference`).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numba
 import numpy as np
@@ -319,14 +323,20 @@ def initialise(
     up : (3,) the camera-frame up direction (floor normal) when known.
     """
     full_iters = max(config.max_iterations, 30)
+    final = config
+    # the pelvis's redescending kernel reaches 3 x its scale: the search's starts are
+    # farther off, so they fit with the leg's kernel on the pelvis too, the last fit with it
+    config = _wide(config)
+    given = None
     if initial_q is not None:
         res = solve_lm(model, index, frame, initial_q, config, intrinsics,
                        max_iterations=full_iters)  # fmt: skip
+        res = solve_lm(model, index, frame, res.q, final, intrinsics, max_iterations=full_iters)
         if (
             res.stats.inlier_ratio >= config.min_inlier_ratio
             and res.stats.rmse_m <= config.max_rmse_m
         ):
-            return res
+            given = res
     sub = _thinned(frame, 400)
     mid = _thinned(frame, 1000)
     rigid = []
@@ -345,8 +355,19 @@ def initialise(
         for r in rigid[:3]
     ]
     best = explore_tilt(model, index, mid, config, intrinsics, best_of(full), prior)
-    return solve_lm(model, index, frame, best.q, config, intrinsics, max_iterations=full_iters,
-                    pose_prior=prior)  # fmt: skip
+    found = solve_lm(model, index, frame, best.q, final, intrinsics, max_iterations=full_iters,
+                     pose_prior=prior)  # fmt: skip
+    # a given pose that fits is kept unless the search fits better: a wrong one can explain
+    # half the data loosely (a synthetic leg started 20 cm and 80 deg off: inlier ratio
+    # 0.51, RMS 10 mm, against 1.0 and 2.4 mm found)
+    return found if given is None else best_of([given, found])
+
+
+def _wide(config: TrackConfig) -> TrackConfig:
+    """The configuration with the leg's robust kernel on the pelvis too."""
+    if config.pelvis_robust_kernel == "same" and config.pelvis_robust_scale_m <= 0:
+        return config
+    return replace(config, pelvis_robust_kernel="same", pelvis_robust_scale_m=0.0)
 
 
 def _thinned(frame: FrameData, n: int) -> FrameData:

@@ -356,8 +356,10 @@ def data_rows(points, seg, idx, dist, xm, nw, pw, max_tan, by_count, left_w, ker
     matched to each model point. Matches farther than ``max_tan`` along the surface drop
     (0: none do); each segment weighs (matched / active segments) / max(its count, 20) when
     ``by_count``, segments from 4 on also ``left_w``; robust IRLS weight of the match
-    distance, kernels (n_seg,) (indices in ROBUST_KERNELS) and scales (n_seg,) per segment; rows ``alpha`` x point-to-plane and (1 - alpha) x point-to-point. Returns
-    (H upper triangle (n, n), g (n,), the weight sum, seg, dist) with dropped matches -1/inf.
+    distance with each segment's kernel (``kernels`` (n_seg,), indices in ROBUST_KERNELS)
+    and scale (``scales`` (n_seg,)); rows ``alpha`` x point-to-plane and (1 - alpha) x
+    point-to-point. Returns (H upper triangle (n, n), g (n,), the weight sum, seg, dist)
+    with dropped matches -1/inf.
     """
     m = points.shape[0]
     seg = seg.copy()

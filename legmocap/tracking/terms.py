@@ -3,7 +3,8 @@
 * data-to-model: every (subsampled) data point to its closest visible model point of the
   segment it is nearest to, point-to-point and point-to-plane, points beyond a segment's
   transition plane ignored for that segment, back-facing model points attract no data;
-  each segment's residuals weighted by 1 / its point count (thesis); robust kernel (IRLS).
+  each segment's residuals weighted by 1 / its point count (thesis); robust kernel (IRLS;
+  the pelvis has its own, redescending, against the hanging arm's points beside it).
 * model-to-data (visibility): model points that face the camera and project into the image
   are checked against the observed depth image. A model point in front of the observed
   foreground surface is pushed back along the ray (Ganapathi et al. 2012, free space); a
@@ -201,13 +202,13 @@ def data_to_model(
         np.ascontiguousarray(points, dtype=float), seg.astype(np.int64), idx.astype(np.int64),
         np.asarray(dist, float), np.ascontiguousarray(xm), np.ascontiguousarray(nw),
         index.weights, float(config.max_tangential_m), bool(config.weight_by_point_count),
-        float(config.left_thigh_weight), *segment_kernels(config, len(state.poses)),
+        float(config.left_thigh_weight), *_segment_kernels(config, len(state.poses)),
         float(config.point_to_plane_weight), axes, centres, moves, len(state.poses),
     )  # fmt: skip
     return DataTerm(normal_equations(H), g, float(wsum), dist, seg)
 
 
-def segment_kernels(config: TrackConfig, n_segments: int) -> tuple[np.ndarray, np.ndarray]:
+def _segment_kernels(config: TrackConfig, n_segments: int) -> tuple[np.ndarray, np.ndarray]:
     """The data term's robust kernel (indices in ROBUST_KERNELS) and scale (m) per segment,
     each (n_segments,): ``robust_kernel`` / ``robust_scale_m``, the pelvis's own
     ``pelvis_robust_kernel`` / ``pelvis_robust_scale_m`` when set."""
