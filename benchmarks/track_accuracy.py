@@ -21,15 +21,18 @@ Usage::
 
     .venv/bin/python benchmarks/track_accuracy.py [--quick] [--effects] [--solver lm|complex]
         [--cases flex90,kick] [--sizes medium,small] [--levels clean,realistic] [--ablation]
-        [--seed N] [--cache DIR] [--camera RIGHT,HEIGHT,FORWARD,TILT]
-        [--calibrate-knee MOTION] [--symmetric-pelvis]
+        [--seed N | --seeds 0,1,2,3,4 [--jobs 2]] [--cache DIR]
+        [--camera RIGHT,HEIGHT,FORWARD,TILT] [--calibrate-knee MOTION] [--symmetric-pelvis]
+        [--set KEY=VALUE] [--model-set KEY=VALUE]
 
 ``--camera`` moves the sensor from the protocol's place (1.6 m right of the midline, 0.75 m
 high, 0.15 m forward, 5 deg down; docs/tracking.md "Sensor placement").
 ``--calibrate-knee flex90`` tracks every case with the knee axis calibrated from the same
 subject's flex90 trial; ``--symmetric-pelvis`` builds each model with ``[model]
 symmetric_pelvis_landmarks`` (docs/tracking.md, "Functional knee axis" and "Pelvis landmark
-symmetry").
+symmetry"). ``--seeds`` runs several landmark draws (``--jobs`` of them at a time) and ends
+with a table over all their cases: one draw's verdicts move with its placement error, so
+compare configurations on five.
 """
 
 from __future__ import annotations
@@ -531,6 +534,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None, help="directory to keep simulated cases in")
     ap.add_argument("--seed", type=int, default=0, help="simulation seed (landmark draw, noise)")
     ap.add_argument(
+        "--seeds", default=None, metavar="S,S,...",
+        help="several seeds (in place of --seed): each one's report, then a table over all "
+        "their cases (e.g. 0,1,2,3,4: measure on five landmark draws, not one)",
+    )  # fmt: skip
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run in parallel (processes)")
+    ap.add_argument(
         "--camera", default=None, metavar="RIGHT,HEIGHT,FORWARD,TILT",
         help="the sensor's place (m right of the midline, m high, m forward, deg down; "
         "default 1.6,0.75,0.15,5, the protocol's)",
@@ -565,39 +574,8 @@ def main(argv: list[str] | None = None) -> int:
         TrackConfig(), solver=args.solver, **overrides(TrackConfig, args.set)
     )
     camera = None if args.camera is None else tuple(float(v) for v in args.camera.split(","))
-    summary = []
-    for level in [] if args.ablation else args.levels.split(","):
-        for size in args.sizes.split(","):
-            axis = None
-            model = None
-            if args.symmetric_pelvis:
-                model = symmetric_pelvis_model(size, level, args.seed)
-            if args.calibrate_knee:
-                cal_case = cached_case(args.cache, args.calibrate_knee, size, level,
-                                       duration_s=dur, seed=args.seed, camera=camera)  # fmt: skip
-                if model is not None:
-                    cal_case = dataclasses.replace(cal_case, model=model)
-                cal = calibrated_knee_axis(cal_case)
-                axis = cal.axis_thigh
-                placed = knee_axis_error_deg(cal_case, cal_case.model.knee_axis_thigh)
-                found = knee_axis_error_deg(cal_case, axis)
-                print(f"\n{size}/{level}: knee axis from {args.calibrate_knee}, turned "
-                      f"{cal.turned_deg:.2f} deg; error about the thigh's X, Y (deg): placed "
-                      f"{placed[0]:5.2f} {placed[1]:5.2f}, calibrated "
-                      f"{found[0]:5.2f} {found[1]:5.2f}")  # fmt: skip
-            for case in args.cases.split(","):
-                sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=args.seed,
-                                 camera=camera)  # fmt: skip
-                if model is not None:
-                    sc = dataclasses.replace(sc, model=model)
-                if axis is not None:
-                    sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
-                r = track_case(sc, track_config)
-                summary.append((r, print_case(r, level), level))
-                rms, mean = placement_floor(r)
-                print("  placement floor (the model's landmarks moved with the true segments),"
-                      " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
-                      + "  mean:" + "".join(f"{v:6.2f}" for v in mean))  # fmt: skip
+    seeds = [args.seed] if args.seeds is None else [int(v) for v in args.seeds.split(",")]
+    runs = [] if args.ablation else run_seeds(args, seeds, track_config, camera, dur)
     if args.ablation:
         case, size = args.effect_case.split("/")
         for level in args.levels.split(","):
@@ -625,9 +603,81 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {eff:<22}" + "".join(f"{v:+7.2f}" for v in s[:, 0] - b[:, 0])
                   + f"  {r.landmark_rmse_mm:6.1f} mm {100 * r.tracked_fraction:5.1f} % "
                   f"(ankle {100 * r.ankle_fraction:5.1f} %)")  # fmt: skip
-    if summary:
+    for seed, summary in runs:
+        if len(runs) > 1:
+            print(f"\n== seed {seed}")
         print_summary(summary)
+    if len(runs) > 1:
+        print_seeds_table(runs)
     return 0
+
+
+def run_seeds(args, seeds: list[int], track_config: TrackConfig, camera, dur):
+    """[(seed, its summary)] of :func:`run_seed` per seed, ``args.jobs`` at a time (each
+    seed's case reports printed as it ends)."""
+    if args.jobs <= 1 or len(seeds) == 1:
+        return [(seed, run_seed(args, seed, track_config, camera, dur)) for seed in seeds]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(_captured_seed, args, seed, track_config, camera, dur)
+                   for seed in seeds]  # fmt: skip
+        out = []
+        for seed, f in zip(seeds, futures, strict=True):
+            text, summary = f.result()
+            print(text, end="")
+            out.append((seed, summary))
+    return out
+
+
+def _captured_seed(args, seed, track_config, camera, dur):
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        summary = run_seed(args, seed, track_config, camera, dur)
+    return buf.getvalue(), summary
+
+
+def run_seed(args, seed: int, track_config: TrackConfig, camera, dur
+             ) -> list[tuple[CaseResult, bool, str]]:  # fmt: skip
+    """Every level, size and case of ``args`` at one seed, each case's report printed;
+    returns [(result, targets met, level)]."""
+    summary = []
+    for level in args.levels.split(","):
+        for size in args.sizes.split(","):
+            axis = None
+            model = None
+            if args.symmetric_pelvis:
+                model = symmetric_pelvis_model(size, level, seed)
+            if args.calibrate_knee:
+                cal_case = cached_case(args.cache, args.calibrate_knee, size, level,
+                                       duration_s=dur, seed=seed, camera=camera)  # fmt: skip
+                if model is not None:
+                    cal_case = dataclasses.replace(cal_case, model=model)
+                cal = calibrated_knee_axis(cal_case)
+                axis = cal.axis_thigh
+                placed = knee_axis_error_deg(cal_case, cal_case.model.knee_axis_thigh)
+                found = knee_axis_error_deg(cal_case, axis)
+                print(f"\n{size}/{level}: knee axis from {args.calibrate_knee}, turned "
+                      f"{cal.turned_deg:.2f} deg; error about the thigh's X, Y (deg): placed "
+                      f"{placed[0]:5.2f} {placed[1]:5.2f}, calibrated "
+                      f"{found[0]:5.2f} {found[1]:5.2f}")  # fmt: skip
+            for case in args.cases.split(","):
+                sc = cached_case(args.cache, case, size, level, duration_s=dur, seed=seed,
+                                 camera=camera)  # fmt: skip
+                if model is not None:
+                    sc = dataclasses.replace(sc, model=model)
+                if axis is not None:
+                    sc = dataclasses.replace(sc, model=with_knee_axis(sc.model, axis))
+                r = track_case(sc, track_config)
+                summary.append((r, print_case(r, level), level))
+                rms, mean = placement_floor(r)
+                print("  placement floor (the model's landmarks moved with the true segments),"
+                      " RMS deg:" + "".join(f"{v:6.2f}" for v in rms)
+                      + "  mean:" + "".join(f"{v:6.2f}" for v in mean))  # fmt: skip
+    return summary
 
 
 def overrides(config_class: type, pairs: list[str]) -> dict:
@@ -669,13 +719,7 @@ def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:
     for r, _, level in summary:
         if r.placement_deg is None:
             continue
-        d = r.diff_deg - r.placement_deg
-        rms = np.sqrt(np.nanmean(d**2, axis=0))
-        sd = np.nanstd(d, axis=0)
-        if level == "clean":
-            ok = bool(np.all(rms <= TARGETS["clean_rms"]))
-        else:
-            ok = bool(np.all(rms <= TARGETS["real_rms"]) and np.all(sd <= TARGETS["real_sd"]))
+        rms, sd, ok = tracking_alone(r, level)
         alone += ok
         print(f"{r.name:<28}" + "".join(f"{v:6.2f}" for v in rms) + " |"
               + "".join(f"{v:5.1f}" for v in sd) + ("  within" if ok else "  OUTSIDE"))  # fmt: skip
@@ -687,6 +731,44 @@ def print_summary(summary: list[tuple[CaseResult, bool, str]]) -> None:
           f"measured (the angles and landmarks within target on the frames measured): "
           f"{len(only)}" + (f" ({', '.join(only)})" if only else ""))  # fmt: skip
     print(f"tracking alone within the angle targets: {alone} of {len(summary)}")
+
+
+def tracking_alone(r: CaseResult, level: str) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(RMS (5,), SD (5,), within the level's angle targets) of the raw per-frame angle
+    difference minus the placement's own error (``r.placement_deg`` must be set)."""
+    d = r.diff_deg - r.placement_deg
+    rms = np.sqrt(np.nanmean(d**2, axis=0))
+    sd = np.nanstd(d, axis=0)
+    if level == "clean":
+        return rms, sd, bool(np.all(rms <= TARGETS["clean_rms"]))
+    return rms, sd, bool(np.all(rms <= TARGETS["real_rms"]) and np.all(sd <= TARGETS["real_sd"]))
+
+
+def print_seeds_table(runs: list[tuple[int, list[tuple[CaseResult, bool, str]]]]) -> None:
+    """The cases of every seed together, per level: targets met (and per seed), mean raw
+    RMS and SD of the five angles, cases whose angles and landmarks are within target on
+    the frames measured, the placement floor (mean RMS; cases above 3 deg in some angle),
+    and the tracking alone (cases within the angle targets; mean RMS)."""
+    print("\nover the seeds " + ",".join(str(seed) for seed, _ in runs)
+          + " (deg: hip flexion, adduction, rotation, knee, ankle)")  # fmt: skip
+    levels = sorted({level for _, summary in runs for _, _, level in summary})
+    for level in levels:
+        rows = [(seed, r, ok) for seed, summary in runs for r, ok, lv in summary if lv == level]
+        per_seed = [sum(ok for s, _, ok in rows if s == seed) for seed, _ in runs]
+        stats = np.array([angle_stats(r) for _, r, _ in rows])  # (n, 5, 5)
+        angles_ok = sum(angles_met(angle_stats(r), r, level) for _, r, _ in rows)
+        floors = np.array([placement_floor(r)[0] for _, r, _ in rows])
+        alone = [tracking_alone(r, level) for _, r, _ in rows if r.placement_deg is not None]
+        fmt = lambda v: " ".join(f"{x:.2f}" for x in v)  # noqa: E731
+        print(f"{level}: {len(rows)} cases, targets met {sum(per_seed)} "
+              f"({','.join(map(str, per_seed))}); mean RMS {fmt(stats[:, :, 0].mean(0))}; "
+              f"mean SD {fmt(stats[:, :, 2].mean(0))}; angles and landmarks within target "
+              f"on the frames measured {angles_ok}")  # fmt: skip
+        if alone:
+            print(f"  placement floor mean RMS {fmt(np.nanmean(floors, axis=0))}, above 3 deg "
+                  f"in {int(np.sum(np.nanmax(floors, axis=1) > 3))}; tracking alone within "
+                  f"{sum(ok for _, _, ok in alone)}, mean RMS "
+                  f"{fmt(np.mean([rms for rms, _, _ in alone], axis=0))}")  # fmt: skip
 
 
 if __name__ == "__main__":
