@@ -620,8 +620,8 @@ def run_seeds(args, seeds: list[int], track_config: TrackConfig, camera, dur):
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(_captured_seed, args, seed, track_config, camera, dur)
-                   for seed in seeds]  # fmt: skip
+        futures = [pool.submit(_captured_seed, args, seed, track_config, camera, dur,
+                               MODEL_CONFIG) for seed in seeds]  # fmt: skip
         out = []
         for seed, f in zip(seeds, futures, strict=True):
             text, summary = f.result()
@@ -630,10 +630,14 @@ def run_seeds(args, seeds: list[int], track_config: TrackConfig, camera, dur):
     return out
 
 
-def _captured_seed(args, seed, track_config, camera, dur):
+def _captured_seed(args, seed, track_config, camera, dur, model_config):
+    """run_seed in a worker process (``--model-set`` passed on, not inherited), its
+    printout returned."""
     import contextlib
     import io
 
+    global MODEL_CONFIG
+    MODEL_CONFIG = model_config
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         summary = run_seed(args, seed, track_config, camera, dur)
