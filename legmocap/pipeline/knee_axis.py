@@ -47,6 +47,20 @@ class KneeAxisOutcome:
     calibration: KneeAxisCalibration
 
 
+@dataclass(frozen=True)
+class CalibrationFrames:
+    """What :func:`calibration_frames` loads: the result file read, the trial chosen, its
+    picked frame indices (k,), their FrameData, the session's intrinsics and the
+    configuration they were processed with."""
+
+    result: object
+    trial: str
+    picked: np.ndarray
+    frames: list
+    intrinsics: object
+    config: Config
+
+
 def calibrate_knee_model(
     session_path: str | Path,
     result_path: str | Path,
@@ -64,10 +78,10 @@ def calibrate_knee_model(
     TrackingError for an unknown trial or one that flexes the knee too little; no output
     is written then."""
     loaded = calibration_frames(session_path, result_path, out_path, config, trial, n_frames)
-    result, trial, picked, frames, intrinsics, config = loaded
-    tr = result.trials[trial]
-    calibration = calibrate_knee_axis(result.model, frames, list(tr.q[picked]), config.track,
-                                      intrinsics)  # fmt: skip
+    result, trial, picked = loaded.result, loaded.trial, loaded.picked
+    calibration = calibrate_knee_axis(result.model, loaded.frames,
+                                      list(result.trials[trial].q[picked]), loaded.config.track,
+                                      loaded.intrinsics)  # fmt: skip
     log.info("trial %s: knee axis turned %.2f deg (%d frames)", trial, calibration.turned_deg,
              calibration.n_frames)  # fmt: skip
     model = with_knee_axis(
@@ -93,14 +107,13 @@ def calibration_frames(
     config: Config | None,
     trial: str | None,
     n_frames: int,
-) -> tuple:
-    """The frames the knee calibration fits: (result, trial, picked frame indices, their
-    FrameData, the session's intrinsics, the configuration they were processed with). The
-    trial is ``trial`` or the one whose usable frames span the widest knee range;
-    :func:`select_frames` picks n_frames of its frames (usable: tracked, or the segments
-    each frame saw), which are processed again from the session's depth with the result's
-    recorded frame processing and tracking configuration (``config`` for the rest, and
-    where the result has none).
+) -> CalibrationFrames:
+    """The frames the knee calibration fits (:class:`CalibrationFrames`). The trial is
+    ``trial`` or the one whose usable frames span the widest knee range; :func:`select_frames`
+    picks n_frames of its frames (usable: tracked, or the segments each frame saw), which
+    are processed again from the session's depth with the result's recorded frame
+    processing and tracking configuration (``config`` for the rest, and where the result
+    has none).
 
     Raises FormatError for unreadable inputs, a missing output folder or a result tracked
     from another session, TrackingError for an unknown trial or one that flexes the knee
@@ -144,7 +157,7 @@ def calibration_frames(
             cloud = processor.process(rec.read_depth(int(i), int(i) + 1)[0], float(tr.times_s[i]))
             frames.append(frame_data(cloud, config.track, rng))
         intrinsics = session.intrinsics
-    return result, trial, picked, frames, intrinsics, config
+    return CalibrationFrames(result, trial, picked, frames, intrinsics, config)
 
 
 def _as_tracked(recorded: dict, config: Config) -> Config:

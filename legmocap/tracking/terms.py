@@ -303,15 +303,19 @@ def prior_rows(
     rows_A, rows_r, rows_w = [], [], []
     Rp = rotvec_to_matrix(q[3:6])
     Rp_t = Rp.T  # rows: the pelvis's own axes (X anterior, Y superior, Z lateral)
+
+    def pelvis_row(axis: int, angle_rad: float, weight: float) -> None:
+        # one row on the pelvis rotation about its own axis ``axis`` (0 X, 1 Y, 2 Z)
+        A = np.zeros((1, n))
+        A[0, 3:6] = LEVER_M * Rp_t[axis]
+        rows_A.append(A)
+        rows_r.append(np.array([LEVER_M * angle_rad]))
+        rows_w.append(np.array([weight * scale]))
+
     if q_anchor is not None and anchor_w > 0:
         # the pelvis yaw (about its superior Y axis) is not observed from a lateral view:
         # without an anchor it creeps (static trial: 1.2 deg in 2 s)
-        e_local = Rp_t @ increment_between(q_anchor, q)[3:6]
-        A = np.zeros((1, n))
-        A[0, 3:6] = LEVER_M * Rp_t[1]
-        rows_A.append(A)
-        rows_r.append(np.array([LEVER_M * e_local[1]]))
-        rows_w.append(np.array([anchor_w * scale]))
+        pelvis_row(1, float((Rp_t @ increment_between(q_anchor, q)[3:6])[1]), anchor_w)
     if q_anchor is not None and config.pelvis_tilt_range_deg > 0 and config.joint_limit_weight > 0:
         # the lateral pelvis surface is nearly a surface of revolution about the pelvis's
         # lateral axis, the sensor's line of sight: the tilt is barely observed (realistic
@@ -321,20 +325,12 @@ def prior_rows(
         limit = np.radians(config.pelvis_tilt_range_deg)
         over = tilt - float(np.clip(tilt, -limit, limit))
         if over != 0.0:
-            A = np.zeros((1, n))
-            A[0, 3:6] = LEVER_M * Rp_t[2]
-            rows_A.append(A)
-            rows_r.append(np.array([LEVER_M * over]))
-            rows_w.append(np.array([config.joint_limit_weight * scale]))
+            pelvis_row(2, over, config.joint_limit_weight)
     if tilt_ref_rotvec is not None and config.pelvis_hold_tilt_weight > 0:
         # an unseen pelvis returns to the tilt it had when seen: held at its prediction, a
         # tilt that drifted while the hip was flexed deep (no hold) would stay
         R = Rp @ rotvec_to_matrix(tilt_ref_rotvec).T
-        A = np.zeros((1, n))
-        A[0, 3:6] = LEVER_M * Rp_t[2]
-        rows_A.append(A)
-        rows_r.append(np.array([LEVER_M * (Rp_t @ matrix_to_rotvec(R))[2]]))
-        rows_w.append(np.array([config.pelvis_hold_tilt_weight * scale]))
+        pelvis_row(2, float((Rp_t @ matrix_to_rotvec(R))[2]), config.pelvis_hold_tilt_weight)
     if q_pred is not None and (config.temporal_prior_weight > 0 or config.pelvis_prior_weight > 0):
         e = increment_between(q_pred, q)
         w = np.full(n, config.temporal_prior_weight * scale)
