@@ -353,6 +353,21 @@ class TrackConfig:
         "held like the list and yaw)",
         ge=0,
     )
+    pelvis_tilt_refit: bool = _opt(
+        True,
+        "after each frame's fit, fit the pelvis again on its own data (the leg's out of the "
+        "fit) and keep its new tilt, turned about the hip centre: the chain's model errors "
+        "(the regressed hip centre, the placed epicondyles) otherwise tilt the pelvis in deep "
+        "flexion (default solver)",
+    )
+    pelvis_refit_hip_spring: float = _opt(
+        0.02,
+        "that fit's spring from the pelvis's hip centre to the leg's, relative to the data "
+        "term, divided by (2 sin(theta / 2))^2, theta the hip's rotation from the scan pose "
+        "(the gap a misplaced hip centre opens); 0: no spring",
+        ge=0,
+    )
+    pelvis_refit_iterations: int = _opt(15, "iterations of that fit", ge=1)
     init_pose_prior_weight: float = _opt(
         0.05, "first frame: pull of hip adduction and rotation toward the scan pose", ge=0
     )

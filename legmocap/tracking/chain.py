@@ -34,6 +34,7 @@ __all__ = [
     "point_jacobian",
     "apply_increment",
     "continuous_rotvec",
+    "turn_pelvis_about_hip",
 ]
 
 #: first segment moved by each coordinate of the leg (pelvis 0, thigh 1, shank 2, foot 3)
@@ -170,6 +171,23 @@ def apply_increment(q: np.ndarray, delta: np.ndarray) -> np.ndarray:
     out[3:6] = continuous_rotvec(matrix_to_rotvec(R), q[3:6])
     out[6:] += delta[6:]
     return out
+
+
+def turn_pelvis_about_hip(model: ArticulatedModel, q: np.ndarray, angle_rad: float) -> np.ndarray:
+    """q with the pelvis turned by ``angle_rad`` about its own Z axis through the hip centre,
+    the leg (and the left thigh) held in place: the hip's first Cardan axis is the pelvis's Z,
+    so hip flexion (and the left hip's) takes the turn back exactly."""
+    q = np.array(q, float)
+    R = rotvec_to_matrix(q[3:6])
+    hip_m = R @ model.hip_in_pelvis_m + q[0:3]
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    R2 = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q[3:6] = continuous_rotvec(matrix_to_rotvec(R2), q[3:6])
+    q[0:3] = hip_m - R2 @ model.hip_in_pelvis_m
+    q[6] -= angle_rad
+    if len(q) > 11:  # the left thigh's rest frame has the pelvis's axes
+        q[11] -= angle_rad
+    return q
 
 
 def increment_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:

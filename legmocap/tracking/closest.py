@@ -159,6 +159,12 @@ class ModelIndex:
         return without_segments(self, (4,)) if len(self.segments) > 4 else self
 
     @cached_property
+    def pelvis_only(self) -> ModelIndex:
+        """This index with every segment but the pelvis out of the fit (:func:`without_segments`):
+        the leg still takes the data nearest to it, so none of it pulls the pelvis."""
+        return without_segments(self, tuple(range(1, len(self.segments))))
+
+    @cached_property
     def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The model-to-data samples of all segments in order (segment frames): points
         (M, 3), normals (M, 3), segment (M,) and weight (M,) (the hip taper, else 1)."""

@@ -31,7 +31,7 @@ from legmocap.geometry.rotations import (
     unit,
 )
 from legmocap.models.articulated import ArticulatedModel, forward_kinematics
-from legmocap.tracking.chain import apply_increment
+from legmocap.tracking.chain import apply_increment, turn_pelvis_about_hip
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.kernels import CONFIRMED, FREE_SPACE, depth_test
 from legmocap.tracking.lm import SolveResult, solve_lm
@@ -288,20 +288,7 @@ def pelvis_tilt_variants(model: ArticulatedModel, q: np.ndarray,
     A lateral view barely constrains pelvis tilt against hip flexion (the pelvis surface is
     smooth and its far side unseen): these variants explore that valley explicitly.
     """
-    R = rotvec_to_matrix(q[3:6])
-    t = q[0:3]
-    hip_c = R @ model.hip_in_pelvis_m + t
-    out = []
-    for a in np.radians(angles_deg):
-        R2 = R @ axis_angle_matrix(np.array([0.0, 0.0, 1.0]), a)
-        v = np.array(q, float)
-        v[0:3] = hip_c - R2 @ model.hip_in_pelvis_m
-        v[3:6] = matrix_to_rotvec(R2)
-        v[6] = q[6] - a
-        if len(v) > 11:  # the left thigh held too (LHJC lies near the tilt's axis)
-            v[11] = q[11] - a
-        out.append(v)
-    return out
+    return [turn_pelvis_about_hip(model, q, a) for a in np.radians(angles_deg)]
 
 
 def best_of(results: list[SolveResult]) -> SolveResult:

@@ -23,6 +23,7 @@ from legmocap.tracking.terms import (
     LEVER_M,
     FrameData,
     data_to_model,
+    hip_spring_rows,
     model_to_data,
     prior_rows,
 )
@@ -140,6 +141,7 @@ def solve_lm(
     pose_prior: tuple[np.ndarray, np.ndarray] | None = None,
     q_anchor: np.ndarray | None = None,
     tilt_ref_rotvec: np.ndarray | None = None,
+    hip_spring: tuple[np.ndarray, float] | None = None,
 ) -> SolveResult:
     """Fit q to one frame starting from q0.
 
@@ -151,7 +153,9 @@ def solve_lm(
     single coordinates toward q_ref (weights relative to the data term, rotations through
     the priors' lever arm); q_anchor : the trial's first pose, anchor of the pelvis yaw
     (``pelvis_anchor_weight``); tilt_ref_rotvec : (3,) the pelvis rotation whose tilt a held
-    pelvis returns to (``pelvis_hold_tilt_weight``; None: no pull). Returns the fit and its
+    pelvis returns to (``pelvis_hold_tilt_weight``; None: no pull); hip_spring : (target (3,),
+    weight) a spring from the pelvis's hip centre to a camera-frame point (weight relative
+    to the data term; ``pelvis_tilt.refit_pelvis_tilt``). Returns the fit and its
     statistics at the last evaluation.
     """
     n = 14 if len(index.segments) > 4 else 11
@@ -201,6 +205,11 @@ def solve_lm(
         if len(rp):
             H += Ap.T @ (Ap * wp[:, None])
             g += Ap.T @ (wp * rp)
+        if hip_spring is not None:
+            As, rs, ws = hip_spring_rows(q, model.hip_in_pelvis_m, hip_spring[0],
+                                         scale * hip_spring[1])  # fmt: skip
+            H += As.T @ (As * ws[:, None])
+            g += As.T @ (ws * rs)
         if pose_prior is not None:
             q_ref, w_ref = pose_prior
             e = increment_between(q_ref[:11], q[:11])

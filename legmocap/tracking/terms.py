@@ -47,6 +47,7 @@ __all__ = [
     "model_to_data",
     "robust_weights",
     "prior_rows",
+    "hip_spring_rows",
 ]
 
 #: soft bounds of q[6:11] (hip flexion, adduction, internal rotation, knee, ankle), radians
@@ -374,3 +375,17 @@ def prior_rows(
     if not rows_A:
         return np.zeros((0, n)), np.zeros(0), np.zeros(0)
     return np.concatenate(rows_A), np.concatenate(rows_r), np.concatenate(rows_w)
+
+
+def hip_spring_rows(q: np.ndarray, hip_in_pelvis_m: np.ndarray, target_m: np.ndarray,
+                    weight: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Rows (A (3, n), r (3,), w (3,)) of a spring from the pelvis's hip centre at q (its
+    ``hip_in_pelvis_m`` in the camera frame) to ``target_m`` (3,), each row weighing
+    ``weight``: d hip / d t = I, d hip / d omega_j = e_j x (R hip_in_pelvis) (the pelvis
+    increment of ``chain.py``)."""
+    lever = rotvec_to_matrix(q[3:6]) @ hip_in_pelvis_m
+    A = np.zeros((3, len(q)))
+    A[:, 0:3] = np.eye(3)
+    A[:, 3:6] = -np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]],
+                           [-lever[1], lever[0], 0.0]])  # fmt: skip
+    return A, lever + q[0:3] - target_m, np.full(3, weight)

@@ -58,6 +58,7 @@ from legmocap.tracking.chain_search import chain_hypotheses
 from legmocap.tracking.closest import config_index, without_segments
 from legmocap.tracking.initialise import best_of, initialise, local_hypotheses, scan_pose_prior
 from legmocap.tracking.lm import FitStats, SolveResult, solve_lm
+from legmocap.tracking.pelvis_tilt import refit_pelvis_tilt
 from legmocap.tracking.silhouette import hinge_from_silhouette
 from legmocap.tracking.terms import JOINT_LIMITS_RAD, correspondences, frame_data
 from legmocap.tracking.tissue import surface_offset_m, tissue_profile, with_surface_offset
@@ -471,9 +472,13 @@ class Tracker:
             from legmocap.tracking.complex import solve_complex
 
             return solve_complex(self.model, self.index, frame, q0, self.config, self.intrinsics)
-        return solve_lm(self.model, self.index, frame, q0, self._solver_config(), self.intrinsics,
-                        q_pred, q_anchor=self._anchor,
-                        tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
+        cfg = self._solver_config()
+        res = solve_lm(self.model, self.index, frame, q0, cfg, self.intrinsics, q_pred,
+                       q_anchor=self._anchor, tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
+        if not cfg.pelvis_tilt_refit:
+            return res
+        return refit_pelvis_tilt(self.model, self.index, frame, res, cfg, self.intrinsics,
+                                 q_pred, self._anchor, self._held_tilt_ref())  # fmt: skip
 
     def _update_tilt_ref(self, q: np.ndarray) -> None:
         """After a good frame (``_hold_pelvis`` updated): the median pelvis rotation of the
