@@ -354,6 +354,8 @@ ABLATIONS = {
     "pelvis prior 0.5 on all axes": {"pelvis_prior_weight": 0.5, "pelvis_tilt_prior_weight": 0.5},
     "no pelvis-yaw anchor": {"pelvis_anchor_weight": 0.0},
     "no pelvis hold": {"pelvis_hold_inliers": 0},
+    "no pelvis tilt refit": {"pelvis_tilt_refit": False},
+    "pelvis tilt refit without hip spring": {"pelvis_refit_hip_spring": 0.0},
     "pelvis hold at any hip flexion": {"pelvis_hold_max_hip_flexion_deg": 180.0},
     "first frame on 3000 points": {"init_data_points": 3000},
     "quadratic temporal prior": {"prior_robust_scale_m": 0.0},
