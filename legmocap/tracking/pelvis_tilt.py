@@ -7,7 +7,7 @@ joint and the model's, which grows with the hip's rotation. The pelvis is the le
 observed segment (one lateral view, its far side never seen), so it is what gives way: it
 tilts. Realistic flex90, medium body, seed 0: 9.6 deg at 90 deg of hip flexion. Fitted on
 its own data alone, from that fit or from the truth, the same pelvis finds its tilt within
-0.5 deg.
+0.6 deg (``docs/tracking.md``, "Measurements (session 19)").
 
 So each frame's pelvis is fitted once more with the leg's data out of the fit
 (``ModelIndex.pelvis_only``): 6 DOF, with the frame's priors (temporal, yaw anchor, held

@@ -6,6 +6,8 @@
   (``initialise.py``);
 * later frames start from a constant-velocity prediction of the last good frames, which is
   also the temporal prior of the fit;
+* after each fit of the default solver the pelvis's tilt is fitted again on the pelvis's own
+  data, the leg held in place (``pelvis_tilt.py``, ``pelvis_tilt_refit``);
 * a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
   ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
   inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
