@@ -6,8 +6,9 @@
   (``initialise.py``);
 * later frames start from a constant-velocity prediction of the last good frames, which is
   also the temporal prior of the fit;
-* after each fit of the default solver the pelvis's tilt is fitted again on the pelvis's own
-  data, the leg held in place (``pelvis_tilt.py``, ``pelvis_tilt_refit``);
+* after each fit of the default solver that is as tight as the recent good frames, the
+  pelvis's tilt is fitted again on the pelvis's own data, the leg held in place
+  (``pelvis_tilt.py``, ``pelvis_tilt_refit``);
 * a fit whose inlier ratio falls below ``min_inlier_ratio``, whose RMS residual exceeds
   ``max_rmse_m``, whose thigh, shank or foot has fewer than ``min_segment_inliers`` data
   inliers or an RMS above ``max_segment_rmse_m`` (or above twice its median over the recent
@@ -477,7 +478,9 @@ class Tracker:
         cfg = self._solver_config()
         res = solve_lm(self.model, self.index, frame, q0, cfg, self.intrinsics, q_pred,
                        q_anchor=self._anchor, tilt_ref_rotvec=self._held_tilt_ref())  # fmt: skip
-        if not cfg.pelvis_tilt_refit:
+        # a loose fit (a smeared swing) leaves the pelvis's own data untrusted: realistic kick,
+        # medium body, seed 3, its refit turned the tilt 5 deg in a frame fitted at 5.5 mm
+        if not cfg.pelvis_tilt_refit or not self._like_recent(res.stats):
             return res
         return refit_pelvis_tilt(self.model, self.index, frame, res, cfg, self.intrinsics,
                                  q_pred, self._anchor, self._held_tilt_ref())  # fmt: skip
