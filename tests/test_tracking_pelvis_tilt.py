@@ -116,3 +116,32 @@ def test_a_misplaced_hip_centre_tilts_the_articulated_fit_not_the_refit(leg):
     assert fit_free > 4.0 and fit_default > 4.0
     assert refit_free < 0.5
     assert refit_default < 0.7 * fit_default
+
+
+def test_only_a_fit_as_tight_as_the_recent_ones_is_refitted(leg, monkeypatch):
+    """A frame fitted loosely (here: 6 mm of noise after frames with 1 mm) keeps the
+    articulated fit's pelvis: a smeared swing's pelvis data are not trusted (realistic kick:
+    the refit turned such a frame's tilt 5 deg)."""
+    import legmocap.tracking.tracker as tracker_module
+    from legmocap.tracking import Tracker
+
+    model, dense = leg
+    calls = []
+    real = tracker_module.refit_pelvis_tilt
+
+    def recording(*args, **kwargs):
+        calls.append(args[3].stats.rmse_m)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tracker_module, "refit_pelvis_tilt", recording)
+    floor = np.array([0.0, -1.0, 0.0, 0.65])
+    tracker = Tracker(model, TrackConfig(left_thigh=False), INTRINSICS, floor_plane=floor)
+    q = pose(model, (20, 0, 0), 20, 0)
+    rng = np.random.default_rng(4)
+    for k in range(8):  # the first frame is the global search's, the others are refitted
+        tracker.step(render_cloud(model, dense, q, time_s=k / 30, noise_m=0.001, rng=rng))
+    assert len(calls) == 7 and max(calls) < 0.003
+    tracker.step(render_cloud(model, dense, q, time_s=8 / 30, noise_m=0.006, rng=rng))
+    assert len(calls) == 7
+    tracker.step(render_cloud(model, dense, q, time_s=9 / 30, noise_m=0.001, rng=rng))
+    assert len(calls) == 8
