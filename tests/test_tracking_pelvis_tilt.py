@@ -1,6 +1,7 @@
 """The pelvis's tilt refitted on its own data (``tracking/pelvis_tilt.py``): the turn about
-the hip holds the leg, the hip spring's rows, and a misplaced hip centre that tilts the
-articulated fit's pelvis in deep flexion but not the refit's."""
+the hip holds the leg, the hip spring's rows and weight, a misplaced hip centre that tilts
+the articulated fit's pelvis in deep flexion but not the refit's, and the tracker refitting
+only the fits as tight as its recent ones."""
 
 from __future__ import annotations
 
