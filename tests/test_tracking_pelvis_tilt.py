@@ -12,9 +12,9 @@ import pytest
 from _tracking_fixtures import INTRINSICS, make_model, pose, render_cloud
 
 from legmocap.config import TrackConfig
-from legmocap.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
+from legmocap.geometry.rotations import matrix_to_rotvec
 from legmocap.models.articulated import forward_kinematics, left_thigh_pose
-from legmocap.tracking.chain import apply_increment, turn_pelvis_about_hip
+from legmocap.tracking.chain import apply_increment, hip_centre_m, turn_pelvis_about_hip
 from legmocap.tracking.closest import config_index
 from legmocap.tracking.lm import solve_lm
 from legmocap.tracking.pelvis_tilt import hip_spring_weight, refit_pelvis_tilt
@@ -26,17 +26,13 @@ def leg():
     return make_model(seed=5, left_thigh=True)
 
 
-def _hip_m(model, q):
-    return rotvec_to_matrix(q[3:6]) @ model.hip_in_pelvis_m + q[0:3]
-
-
 def test_turning_the_pelvis_about_the_hip_holds_the_leg(leg):
     model, _ = leg
     q = np.r_[pose(model, (50, 8, -6), 60, 10, pelvis_rot_deg=(3, -4, 5)), np.radians([5, 2, 1])]
     turned = turn_pelvis_about_hip(model, q, np.radians(7.0))
     before, after = forward_kinematics(model, q[:11]), forward_kinematics(model, turned[:11])
     np.testing.assert_allclose(after[1:], before[1:], atol=1e-12)  # thigh, shank, foot
-    np.testing.assert_allclose(_hip_m(model, turned), _hip_m(model, q), atol=1e-12)
+    np.testing.assert_allclose(hip_centre_m(model, turned), hip_centre_m(model, q), atol=1e-12)
     # the pelvis turned 7 deg about its own Z axis
     turn = matrix_to_rotvec(before[0][:3, :3].T @ after[0][:3, :3])
     np.testing.assert_allclose(np.degrees(turn), [0.0, 0.0, 7.0], atol=1e-9)
@@ -51,17 +47,16 @@ def test_turning_the_pelvis_about_the_hip_holds_the_leg(leg):
 def test_hip_spring_rows_are_the_hip_centres_derivative(leg):
     model, _ = leg
     q = pose(model, (30, 5, 0), 20, 0, pelvis_rot_deg=(10, -20, 5))
-    target = _hip_m(model, q) + np.array([0.004, -0.002, 0.007])
+    target = hip_centre_m(model, q) + np.array([0.004, -0.002, 0.007])
     A, r, w = hip_spring_rows(q, model.hip_in_pelvis_m, target, 2.0)
-    np.testing.assert_allclose(r, _hip_m(model, q) - target, atol=1e-15)
+    np.testing.assert_allclose(r, hip_centre_m(model, q) - target, atol=1e-15)
     assert np.all(w == 2.0)
     eps = 1e-6
     for j in range(11):
         d = np.zeros(11)
         d[j] = eps
-        fd = (_hip_m(model, apply_increment(q, d)) - _hip_m(model, apply_increment(q, -d))) / (
-            2 * eps
-        )
+        plus, minus = apply_increment(q, d), apply_increment(q, -d)
+        fd = (hip_centre_m(model, plus) - hip_centre_m(model, minus)) / (2 * eps)
         np.testing.assert_allclose(A[:, j], fd, atol=1e-8)
 
 

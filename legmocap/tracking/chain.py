@@ -34,6 +34,7 @@ __all__ = [
     "point_jacobian",
     "apply_increment",
     "continuous_rotvec",
+    "hip_centre_m",
     "turn_pelvis_about_hip",
 ]
 
@@ -173,13 +174,18 @@ def apply_increment(q: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return out
 
 
+def hip_centre_m(model: ArticulatedModel, q: np.ndarray) -> np.ndarray:
+    """(3,) the hip centre (RHJC) at q in the camera frame, carried by the pelvis."""
+    return rotvec_to_matrix(q[3:6]) @ model.hip_in_pelvis_m + q[0:3]
+
+
 def turn_pelvis_about_hip(model: ArticulatedModel, q: np.ndarray, angle_rad: float) -> np.ndarray:
     """q with the pelvis turned by ``angle_rad`` about its own Z axis through the hip centre,
     the leg (and the left thigh) held in place: the hip's first Cardan axis is the pelvis's Z,
     so hip flexion (and the left hip's) takes the turn back exactly."""
     q = np.array(q, float)
     R = rotvec_to_matrix(q[3:6])
-    hip_m = R @ model.hip_in_pelvis_m + q[0:3]
+    hip_m = hip_centre_m(model, q)
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     R2 = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     q[3:6] = continuous_rotvec(matrix_to_rotvec(R2), q[3:6])

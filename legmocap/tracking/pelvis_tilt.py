@@ -31,7 +31,7 @@ from legmocap.config import TrackConfig
 from legmocap.geometry.camera import CameraIntrinsics
 from legmocap.geometry.rotations import matrix_to_rotvec, rot_zxy, rotvec_to_matrix
 from legmocap.models.articulated import ArticulatedModel
-from legmocap.tracking.chain import turn_pelvis_about_hip
+from legmocap.tracking.chain import hip_centre_m, turn_pelvis_about_hip
 from legmocap.tracking.closest import ModelIndex
 from legmocap.tracking.lm import SolveResult, solve_lm
 from legmocap.tracking.terms import FrameData
@@ -81,7 +81,7 @@ def refit_pelvis_tilt(
     pelvis's own data (see module docstring). The fit statistics stay the articulated
     fit's; q_pred, q_anchor, tilt_ref_rotvec: the priors of that fit (``solve_lm``)."""
     q = np.asarray(res.q, float)
-    hip_m = rotvec_to_matrix(q[3:6]) @ model.hip_in_pelvis_m + q[0:3]
+    hip_m = hip_centre_m(model, q)
     spring = config.pelvis_refit_hip_spring
     free = np.zeros(len(q), bool)
     free[:6] = True

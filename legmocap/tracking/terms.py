@@ -386,6 +386,5 @@ def hip_spring_rows(q: np.ndarray, hip_in_pelvis_m: np.ndarray, target_m: np.nda
     lever = rotvec_to_matrix(q[3:6]) @ hip_in_pelvis_m
     A = np.zeros((3, len(q)))
     A[:, 0:3] = np.eye(3)
-    A[:, 3:6] = -np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]],
-                           [-lever[1], lever[0], 0.0]])  # fmt: skip
+    A[:, 3:6] = np.cross(np.eye(3), lever).T  # column j: e_j x lever
     return A, lever + q[0:3] - target_m, np.full(3, weight)
